@@ -107,6 +107,11 @@ class OptimiserConfig:
     solution itself). ``time_budget`` (s): the stage's own limit (with the caller's
     ``deadline``, the earlier counts). ``refine``: item 7 on/off, at most ``refine_iters``
     steps, stopping when t_f improves by less than ``refine_tol`` (relative).
+    ``repair_rounds``: when the exact check finds the car cutting across an obstacle between
+    two nodes, the elements around each collision get the midpoint constraint (the pose
+    halfway through the element in the boxes of both its nodes; see
+    :func:`planners.optim.box_constraints`) and the OCP is solved again on the same tunnels,
+    at most this many times, before the recovery ladder takes over.
     """
 
     tunnel: TunnelConfig = field(default_factory=TunnelConfig)
@@ -125,6 +130,7 @@ class OptimiserConfig:
     refine_modes: tuple[str, ...] = ("retime", "regrow")
     steering_dwells: bool = True
     time_budget: float | None = 10.0
+    repair_rounds: int = 3
 
     def __post_init__(self) -> None:
         if not isinstance(self.tunnel, TunnelConfig):
@@ -170,10 +176,10 @@ class OptimiserConfig:
             raise ValueError(
                 f"OptimiserConfig.time_budget must be positive seconds or None, got {self.time_budget!r}"
             )
-        if not (isinstance(self.refine_iters, (int, np.integer)) and self.refine_iters >= 0):
-            raise ValueError(
-                f"OptimiserConfig.refine_iters must be an integer >= 0, got {self.refine_iters!r}"
-            )
+        for name in ("refine_iters", "repair_rounds"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= 0):
+                raise ValueError(f"OptimiserConfig.{name} must be an integer >= 0, got {v!r}")
 
     @classmethod
     def paper(cls, **changes) -> OptimiserConfig:
@@ -309,14 +315,34 @@ def _recover(
 
 @dataclass
 class _Clock:
+    """The stage's deadline, its time accounts, and how long a solver iteration takes here.
+
+    fatrop cannot be stopped from CasADi (no time limit, no iteration callback), so an OCP solve
+    is only started when even ``max_iter`` iterations would end before the deadline, at the
+    speed measured so far in this call (``rate``: seconds per iteration and finite element,
+    from a conservative prior until the first solve has been timed).
+    """
+
     deadline: float | None
     times: dict = field(default_factory=lambda: {"tunnel": 0.0, "ocp": 0.0, "verify": 0.0})
+    rate: float = 2e-5
+    timed: bool = False
 
     def left(self) -> float:
         return math.inf if self.deadline is None else self.deadline - time.perf_counter()
 
     def add(self, key: str, dt: float) -> None:
         self.times[key] = self.times.get(key, 0.0) + dt
+
+    def worst_solve(self, n_fe: int, max_iter: int) -> float:
+        return 1.5 * self.rate * n_fe * max_iter
+
+    def learn(self, sol: OcpSolution | None, n_fe: int) -> None:
+        if sol is None or sol.iterations <= 0 or sol.solve_time <= 0:
+            return
+        r = sol.solve_time / (sol.iterations * n_fe)
+        self.rate = r if not self.timed else max(r, 0.5 * (self.rate + r))
+        self.timed = True
 
 
 @dataclass(frozen=True)
@@ -329,6 +355,8 @@ class _Candidate:
     report: Any
     message: str
     attempt: _Attempt
+    solves: tuple = ()  # every OcpSolution computed for this candidate (repairs included)
+    repaired: int = 0  # elements given the midpoint constraint
 
 
 def solve_on_tunnels(
@@ -346,12 +374,16 @@ def solve_on_tunnels(
     solver: str | None = None,
     time_limit: float | None = None,
     n_boxes: int | None = None,
+    midpoints: bool | np.ndarray = False,
+    tunnel_set: TunnelSet | None = None,
 ) -> tuple[TunnelSet, OcpSolution | None, float, float]:
     """One tunnel build around ``reference`` and one OCP solve from ``guess`` (no verification).
 
     The building block of :func:`optimise`, public for experiments (e.g. Fig. 12's sweep over
-    N_R). Returns ``(tunnel set, solution or None when the tunnels are unusable, tunnel time,
-    OCP wall time)``.
+    N_R). ``midpoints``: also hold the pose halfway through every element in the boxes of both
+    its nodes (see :func:`planners.optim.box_constraints`). ``tunnel_set``: reuse these tunnels
+    instead of growing new ones around ``reference``. Returns ``(tunnel set, solution or None
+    when the tunnels are unusable, tunnel time, OCP wall time)``.
     """
     form = config.form if form is None else form
     tcfg = replace(
@@ -361,12 +393,18 @@ def solve_on_tunnels(
         n_boxes=config.tunnel.n_boxes if n_boxes is None else n_boxes,
     )
     t0 = time.perf_counter()
-    ts = build_tunnels(reference, omap, vehicle, tcfg, form=form)
+    ts = (
+        build_tunnels(reference, omap, vehicle, tcfg, form=form)
+        if tunnel_set is None
+        else tunnel_set
+    )
     t_tun = time.perf_counter() - t0
     if not ts.ok:
         return ts, None, t_tun, 0.0
     n = config.n_fe if n_fe is None else n_fe
-    bc = box_constraints(ts.tunnels, n, active=ts.active, consecutive=consecutive)
+    bc = box_constraints(
+        ts.tunnels, n, active=ts.active, consecutive=consecutive, midpoints=midpoints
+    )
     settings = config.solver if solver is None else replace(config.solver, name=solver)
     t1 = time.perf_counter()
     sol = solve_tunnel_ocp(
@@ -386,32 +424,42 @@ def _try(
     clock: _Clock,
     verify: bool = True,
 ) -> _Candidate:
-    if clock.left() <= 0:
-        return _Candidate(
-            PlanStatus.TIMEOUT, "tunnel", None, None, None, None, "deadline passed", attempt
-        )
-    limit = config.solver.time_limit
-    left = clock.left()
-    if math.isfinite(left):
-        limit = left if limit is None else min(limit, left)
-    ts, sol, t_tun, t_ocp = solve_on_tunnels(
-        scenario,
-        reference,
-        guess,
-        vehicle,
-        omap,
-        config,
+    """Tunnels around ``reference``, the OCP from ``guess``, the exact check, and the local
+    repair of between-node collisions (``config.repair_rounds``)."""
+    settings = (
+        config.solver
+        if attempt.solver == config.solver.name
+        else replace(config.solver, name=attempt.solver)
+    )
+
+    def timed_out(what: str) -> _Candidate:
+        return _Candidate(PlanStatus.TIMEOUT, what, None, None, None, None, "deadline", attempt)
+
+    def solve_limit() -> float | None:
+        left = clock.left()
+        limit = settings.time_limit
+        return left if limit is None else min(limit, left) if math.isfinite(left) else limit
+
+    if clock.left() <= 0 or (
+        settings.name == "fatrop"
+        and clock.left() < clock.worst_solve(attempt.n_fe, settings.max_iter)
+    ):
+        return timed_out("tunnel")
+    kw = dict(
         form=attempt.form,
         n_discs=attempt.n_discs,
         margin=attempt.margin,
         consecutive=attempt.consecutive,
         n_fe=attempt.n_fe,
         solver=attempt.solver,
-        time_limit=limit,
         n_boxes=attempt.n_boxes,
+    )
+    ts, sol, t_tun, t_ocp = solve_on_tunnels(
+        scenario, reference, guess, vehicle, omap, config, time_limit=solve_limit(), **kw
     )
     clock.add("tunnel", t_tun)
     clock.add("ocp", t_ocp)
+    clock.learn(sol, attempt.n_fe)
     if sol is None:
         bad = np.nonzero(~ts.core_ok)[0]
         msg = (
@@ -419,10 +467,72 @@ def _try(
             f"(nodes {bad[:8].tolist()}{'...' if len(bad) > 8 else ''})"
         )
         return _Candidate(PlanStatus.TUNNEL_FAILED, "tunnel", None, ts, None, None, msg, attempt)
+    solves = [sol]
     if not sol.success:
-        return _Candidate(sol.status, "ocp", sol.trajectory, ts, sol, None, sol.message, attempt)
-    c = _Candidate(PlanStatus.OK, None, sol.trajectory, ts, sol, None, "", attempt)
-    return _verify(c, vehicle, omap, config, clock) if verify else c
+        return _Candidate(
+            sol.status, "ocp", sol.trajectory, ts, sol, None, sol.message, attempt, tuple(solves)
+        )
+    c = _Candidate(PlanStatus.OK, None, sol.trajectory, ts, sol, None, "", attempt, tuple(solves))
+    if not verify:
+        return c
+    c = _verify(c, vehicle, omap, config, clock)
+    mask = np.zeros(attempt.n_fe, bool)
+    for _ in range(config.repair_rounds):
+        if c.status is not PlanStatus.UNSAFE_AFTER_VERIFY:
+            break
+        bad = _colliding_elements(c.trajectory, omap, vehicle, config.verify_step)
+        grown = mask.copy()
+        for k in bad:
+            grown[max(0, k - 1) : k + 2] = True
+        if np.array_equal(grown, mask) or clock.left() < clock.worst_solve(
+            attempt.n_fe, settings.max_iter
+        ):
+            break
+        mask = grown
+        _, sol2, _, t2 = solve_on_tunnels(
+            scenario,
+            reference,
+            guess,
+            vehicle,
+            omap,
+            config,
+            time_limit=solve_limit(),
+            midpoints=mask,
+            tunnel_set=ts,
+            **kw,
+        )
+        clock.add("ocp", t2)
+        clock.learn(sol2, attempt.n_fe)
+        solves.append(sol2)
+        if sol2 is None or not sol2.success:
+            break  # keep the unsafe candidate: the ladder decides what comes next
+        c = _Candidate(
+            PlanStatus.OK,
+            None,
+            sol2.trajectory,
+            ts,
+            sol2,
+            None,
+            "",
+            attempt,
+            tuple(solves),
+            int(mask.sum()),
+        )
+        c = _verify(c, vehicle, omap, config, clock)
+    return replace(c, solves=tuple(solves))
+
+
+def _colliding_elements(
+    traj: Trajectory, omap: ObstacleMap, vehicle: VehicleParams, step: float
+) -> np.ndarray:
+    """The finite elements (indices) in which the exact check finds the car in an obstacle."""
+    reach = float(np.hypot(vehicle.wheelbase + vehicle.front_hang, vehicle.width / 2.0))
+    reach = max(reach, float(np.hypot(vehicle.rear_hang, vehicle.width / 2.0)))
+    times, poses = traj.densified_poses(step, reach)
+    _, hit = omap.rects_clearance_and_collide(poses, np.array(vehicle.body_box()))
+    n = len(traj) - 1
+    k = np.searchsorted(traj.t, times[hit], side="right") - 1
+    return np.unique(np.clip(k, 0, n - 1))
 
 
 def _verify(
@@ -637,17 +747,22 @@ def optimise(
         nonlocal iters_total, ocp_first, build_total
         d = c.attempt.as_dict()
         d.update(status=c.status.value, message=c.message)
+        for sol in c.solves:
+            if sol is None:
+                continue
+            iters_total += max(sol.iterations, 0)
+            build_total += sol.build_time
+            if ocp_first is None:
+                ocp_first = sol.solve_time
         if c.solution is not None:
             d.update(
                 iterations=c.solution.iterations,
                 solve_time=c.solution.solve_time,
                 tf=c.solution.tf,
                 solver_status=c.solution.return_status,
+                n_solves=len(c.solves),
+                repaired_elements=c.repaired,
             )
-            iters_total += max(c.solution.iterations, 0)
-            build_total += c.solution.build_time
-            if ocp_first is None:
-                ocp_first = c.solution.solve_time
         if c.report is not None:
             d["min_clearance"] = c.report.min_clearance
         attempts_log.append(d)
@@ -719,14 +834,11 @@ def optimise(
     t_ref = time.perf_counter()
     n_ref = 0
     if config.refine:
-        # Each re-solve starts from the previous one, verified or not: a box only needs its
-        # core (the car at a node) to be clear, which Algorithm 1 checks itself. The exact
-        # check then runs once, on the best candidate, walking back on failure.
-        cands: list[_Candidate] = []
+        # Each step grows new tunnels around a reference made from the last verified solution
+        # and solves again from it; a candidate counts only once it has passed the exact check
+        # (with the local repair of between-node collisions, as for the first solution).
         cur = best
         for _ in range(config.refine_iters):
-            if clock.left() <= 0:
-                break
             found = None
             for mode in config.refine_modes:
                 if clock.left() <= 0:
@@ -736,9 +848,7 @@ def optimise(
                     ref = steering_aware_retime(ref, vehicle)
                     if at_rest:
                         ref = with_start_dwell(ref, best.attempt.n_fe)
-                c = _try(
-                    scenario, ref, ref, vehicle, omap, config, best.attempt, clock, verify=False
-                )
+                c = _try(scenario, ref, ref, vehicle, omap, config, best.attempt, clock)
                 log(c)
                 n_ref += 1
                 if c.status is PlanStatus.OK and c.trajectory.duration < cur.trajectory.duration:
@@ -749,21 +859,11 @@ def optimise(
             if found is None:
                 break
             gain = 1.0 - found.trajectory.duration / cur.trajectory.duration
-            cands.append(found)
             cur = found
+            tf_hist.append(cur.trajectory.duration)
             if gain < config.refine_tol:
                 break  # better, but t_f has stopped improving
-        for c in reversed(cands):
-            v = _verify(c, vehicle, omap, config, clock)
-            attempts_log.append({"refine_verify": v.status.value, "tf": c.trajectory.duration})
-            if v.status is PlanStatus.OK:
-                best = v
-                break
-        tf_hist += [
-            c.trajectory.duration
-            for c in cands
-            if c.trajectory.duration >= best.trajectory.duration
-        ]
+        best = cur
     clock.times["refine"] = time.perf_counter() - t_ref
     clock.times["solver_build"] = build_total
     return _outcome(

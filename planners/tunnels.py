@@ -66,6 +66,11 @@ class TunnelConfig:
     ``fit_margin``: in the automatic choice, a node uses discs only where each disc centre
     is at least ``R + margin + fit_margin`` from the obstacles (a disc node closer than that
     gets a box too thin to move in).
+    ``fill`` (beyond the paper; footprint boxes only): after Algorithm 1 each side of a box that
+    stopped at an obstacle moves on by the part of a step ``Delta_s`` that is still free, less
+    ``fill_gap`` (m). Algorithm 1 leaves up to ``Delta_s`` unused on every such side; in a slot
+    with less than that to spare on all four sides its box is the bare car and pins the node
+    to its reference pose. The paper's disc boxes are always grown exactly as Algorithm 1 says.
     """
 
     n_boxes: int = 61
@@ -74,6 +79,8 @@ class TunnelConfig:
     n_discs: int = 2
     margin: float = 0.0
     fit_margin: float = 0.1
+    fill: bool = True
+    fill_gap: float = 1e-3
 
     def __post_init__(self) -> None:
         if not (isinstance(self.n_boxes, (int, np.integer)) and self.n_boxes >= 2):
@@ -84,7 +91,9 @@ class TunnelConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float, np.floating)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"TunnelConfig.{name} must be a positive number, got {v!r}")
-        for name in ("margin", "fit_margin"):
+        if not isinstance(self.fill, (bool, np.bool_)):
+            raise ValueError(f"TunnelConfig.fill must be True or False, got {self.fill!r}")
+        for name in ("margin", "fit_margin", "fill_gap"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float, np.floating)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"TunnelConfig.{name} must be a number >= 0, got {v!r}")
@@ -355,6 +364,7 @@ def grow_boxes(
     core: np.ndarray,
     clearance: float | np.ndarray,
     config: TunnelConfig,
+    fill: bool | np.ndarray = False,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Algorithm 1 for K nodes at once, with the same decisions as :func:`algorithm1_reference`.
 
@@ -364,7 +374,9 @@ def grow_boxes(
     dilated map, 0 for the original map; a scalar or one per node). Returns ``(extents (K, 4),
     steps (K, 4) int, ok (K,))`` where ``steps`` counts the accepted expansions in directions
     (+x, +y, -x, -y) of each frame and ``ok`` says the core itself keeps the clearance (where not,
-    its box is the bare core).
+    its box is the bare core). ``fill`` (a flag, or one per node): afterwards push each side that
+    stopped at the map on by what is left free of its last step (``TunnelConfig.fill``); the
+    extents include that, the step counts do not.
 
     How it is fast and still exact: the approved regions after successive trials are nested
     boxes, and a trial passes exactly when the box it produces clears the map (the region
@@ -456,7 +468,56 @@ def grow_boxes(
         lo[r] = -1
         hi[r] = total[r]
         live[r] = total[r] > 0
-    return box(steps, np.arange(k)), steps, ok
+    ext = box(steps, np.arange(k))
+    fill = np.broadcast_to(np.asarray(fill, bool), (k,)) & ok
+    if fill.any():
+        rows = np.nonzero(fill)[0]
+        e = ext[rows]
+        for d in range(4):  # the round-robin order; each side sees the others' final extents
+            grow = _free_extension(edges, rows, e, d, clearance[rows]) - config.fill_gap
+            grow = np.clip(grow, 0.0, ds)
+            grow[steps[rows, d] >= max_steps] = 0.0  # stopped by L_limit, not by the map
+            if d < 2:
+                e[:, 1 if d == 0 else 3] += grow
+            else:
+                e[:, 0 if d == 2 else 2] -= grow
+        ext[rows] = e
+    return ext, steps, ok
+
+
+def _free_extension(
+    edges: _LocalEdges, rows: np.ndarray, ext: np.ndarray, d: int, clearance: np.ndarray
+) -> np.ndarray:
+    """How far side ``d`` (+x, +y, -x, -y) of each box (R, 4) can move before the strip it sweeps
+    comes within ``clearance`` of an edge (R,), exact for a zero clearance and a lower bound
+    otherwise (the strip's slab is widened by the clearance as a square, not a disc)."""
+    x0, x1, y0, y1 = (ext[:, i, None] for i in range(4))
+    c = clearance[:, None]
+    ax, ay, bx, by = edges.ax[rows], edges.ay[rows], edges.bx[rows], edges.by[rows]
+    if d == 0:
+        ua, va, ub, vb, face, lo, hi = ax, ay, bx, by, x1, y0, y1
+    elif d == 1:
+        ua, va, ub, vb, face, lo, hi = ay, ax, by, bx, y1, x0, x1
+    elif d == 2:
+        ua, va, ub, vb, face, lo, hi = -ax, ay, -bx, by, -x0, y0, y1
+    else:
+        ua, va, ub, vb, face, lo, hi = -ay, ax, -by, bx, -y0, x0, x1
+    lo, hi = lo - c, hi + c
+    dv = vb - va
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1 = (lo - va) / dv
+        t2 = (hi - va) / dv
+    flat = dv == 0.0
+    inside = (va >= lo) & (va <= hi)
+    tmin = np.where(flat, np.where(inside, 0.0, 2.0), np.maximum(0.0, np.minimum(t1, t2)))
+    tmax = np.where(flat, np.where(inside, 1.0, -1.0), np.minimum(1.0, np.maximum(t1, t2)))
+    seen = tmin <= tmax  # part of the segment lies in the slab
+    u1 = ua + np.where(seen, tmin, 0.0) * (ub - ua)
+    u2 = ua + np.where(seen, tmax, 0.0) * (ub - ua)
+    umin, umax = np.minimum(u1, u2), np.maximum(u1, u2)
+    gap = np.where(umin >= face, umin - face - c, np.where(umax >= face, 0.0, np.inf))
+    gap = np.where(seen, gap, np.inf)
+    return gap.min(axis=1) if gap.shape[1] else np.full(len(rows), np.inf)
 
 
 # ------------------------------------------------------------------------------ tunnels
@@ -559,8 +620,14 @@ def build_tunnels(
         np.full(n * len(disc_nodes), radius + config.margin),
         np.full(len(fp_nodes), config.margin),
     ]
+    fill_rows = np.concatenate([np.zeros(n * len(disc_nodes), bool), np.full(len(fp_nodes), True)])
     e_all, _, ok_all = grow_boxes(
-        omap, np.concatenate(f_rows), np.concatenate(c_rows), np.concatenate(cl_rows), config
+        omap,
+        np.concatenate(f_rows),
+        np.concatenate(c_rows),
+        np.concatenate(cl_rows),
+        config,
+        fill=fill_rows & config.fill,
     )
     n_disc_rows = n * len(disc_nodes)
     core_ok = np.ones(n_b, bool)

@@ -146,20 +146,27 @@ def test_a_solver_time_out_is_a_status():
 
 def test_unsafe_candidates_are_never_returned_and_recovery_fixes_them():
     """Few elements and footprint boxes that touch the block's corner at the nodes: between
-    the nodes the car sweeps over the corner. That candidate must come back as unsafe, and the
-    recovery ladder (both ends of an element in one box, a margin, more elements) fixes it."""
+    the nodes the car sweeps over the corner. That candidate must come back as unsafe; the
+    local repair (midpoints of the colliding elements held in both their boxes) fixes it, and
+    so does the recovery ladder (a margin, more elements, both ends of an element in one box)."""
     sc, guess = corner_turn()
     coarse = OptimiserConfig(
         form="footprint", n_fe=8, tunnel=OptimiserConfig().tunnel.__class__(n_boxes=9)
     )
-    bare = optimise(sc, guess, None, VEH, None, coarse.with_(recovery=(), refine=False))
+    bare = optimise(
+        sc, guess, None, VEH, None, coarse.with_(recovery=(), refine=False, repair_rounds=0)
+    )
     assert bare.status is PlanStatus.UNSAFE_AFTER_VERIFY
     assert bare.trajectory is None and bare.failed_stage == "verify"
     assert "clearance" in bare.message
-    fixed = optimise(sc, guess, None, VEH, None, coarse)
-    assert_verified(fixed, sc)
-    assert fixed.info["recoveries"] >= 1
-    assert fixed.info["attempts"][0]["status"] == "unsafe_after_verify"
+    repaired = optimise(sc, guess, None, VEH, None, coarse.with_(recovery=(), refine=False))
+    assert_verified(repaired, sc)
+    first = repaired.info["attempts"][0]
+    assert first["n_solves"] >= 2 and first["repaired_elements"] >= 1
+    laddered = optimise(sc, guess, None, VEH, None, coarse.with_(repair_rounds=0))
+    assert_verified(laddered, sc)
+    assert laddered.info["recoveries"] >= 1
+    assert laddered.info["attempts"][0]["status"] == "unsafe_after_verify"
 
 
 def test_refinement_never_worsens_t_f():

@@ -317,6 +317,10 @@ class StageProblem:
     whose states eq. (3) fixes, no path rows. ``t_f`` is bounded at stage N only (the copies
     ``T_k`` equal it through the dynamics; bounding every copy adds N inequalities for nothing).
 
+    ``path_with_controls``: ``path`` receives the stage's controls followed by its auxiliary
+    variables (stage N: only the auxiliary ones) and the whole global vector (L_W first), for
+    path rows that depend on the motion over the element.
+
     ``compiled`` says whether the NLP functions run as compiled code (see
     :mod:`planners.optim.codegen` and :meth:`use_compiled`); the numbers are the same either way.
     """
@@ -333,6 +337,7 @@ class StageProblem:
         n_aux_last: int | None = None,
         n_path_last: int | None = None,
         n_path_first: int | None = None,
+        path_with_controls: bool = False,
     ):
         t0 = time.perf_counter()
         if n < 2:
@@ -385,9 +390,11 @@ class StageProblem:
             if last and self.n_path_last == 0:
                 return None
             n_a = self.n_aux_last if last else n_aux
+            if path_with_controls and not last:
+                n_a += NU
             a_sym = ca.SX.sym("aux", n_a)
             p_sym = ca.SX.sym("p", n_stage_param)
-            rows = path(last, s_sym, a_sym, p_sym, G[3:])
+            rows = path(last, s_sym, a_sym, p_sym, G if path_with_controls else G[3:])
             rows = ca.SX(0, 1) if rows is None else rows
             expect = self.n_path_last if last else n_path
             if rows.numel() != expect:
@@ -405,7 +412,7 @@ class StageProblem:
             if (k == 0 and self.n_path_first == 0) or (k == n and self.n_path_last == 0):
                 ng_list.append(0)
                 continue
-            aux = U[k][NU:] if k < n else U[k]
+            aux = U[k][(0 if path_with_controls else NU) :] if k < n else U[k]
             rows = (path_last if k == n else path_mid)(S[k], aux, P[k], G)
             g_parts.append(rows)
             ng_list.append(int(rows.numel()))

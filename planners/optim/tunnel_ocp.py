@@ -39,6 +39,7 @@ __all__ = [
     "LinearRows",
     "box_index",
     "box_constraints",
+    "element_midpoints",
     "linear_rows",
     "row_problem",
     "solve_tunnel_ocp",
@@ -46,6 +47,7 @@ __all__ = [
 ]
 
 _ROWS = 4  # half-planes per box
+_PAD_BOUND = 1.0  # the bound of a padding row (its left-hand side is the constant 0)
 
 
 def box_index(n_fe: int, n_r: int) -> np.ndarray:
@@ -61,13 +63,15 @@ class BoxConstraints:
 
     ``offsets`` (N+1, S, 2): the constrained point of slot j at node k in the vehicle frame (m);
     ``A`` (N+1, S, 4, 2) and ``b`` (N+1, S, 4): ``A[k, j] @ p <= b[k, j]``; ``active`` (N+1, S).
-    Inactive slots impose nothing.
+    Inactive slots impose nothing. ``mid``: optional constraints of the same kind on the pose
+    halfway through each element (N entries, see :func:`element_midpoints`).
     """
 
     offsets: np.ndarray
     A: np.ndarray
     b: np.ndarray
     active: np.ndarray
+    mid: BoxConstraints | None = None
 
     def __post_init__(self) -> None:
         off = np.asarray(self.offsets, float)
@@ -91,6 +95,14 @@ class BoxConstraints:
             arr = arr.copy()
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
+        if self.mid is not None:
+            if not isinstance(self.mid, BoxConstraints) or self.mid.mid is not None:
+                raise ValueError("BoxConstraints.mid must be a BoxConstraints without its own mid")
+            if self.mid.n_nodes != n1 - 1:
+                raise ValueError(
+                    f"BoxConstraints.mid must have {n1 - 1} entries (one per element), "
+                    f"got {self.mid.n_nodes}"
+                )
 
     @property
     def n_nodes(self) -> int:
@@ -116,6 +128,24 @@ class BoxConstraints:
         r = np.where(self.active[..., None], r, -np.inf)
         return r.max(axis=(1, 2))
 
+    def max_violation(self, states: np.ndarray) -> float:
+        """Largest violation over the nodes and, if constrained, the element midpoints (m)."""
+        v = float(np.max(self.violation(states), initial=-np.inf))
+        if self.mid is not None:
+            v = max(
+                v, float(np.max(self.mid.violation(element_midpoints(states)), initial=-np.inf))
+            )
+        return v
+
+
+def element_midpoints(states: np.ndarray) -> np.ndarray:
+    """The states halfway through each element (N, 5): the average of its two nodes (heading
+    unwrapped). Under explicit Euler this is the half step ``s_k + dt/2 f(s_k, u_k)``, and it is
+    the pose the exact check (linear interpolation) meets there."""
+    s = np.array(states, float)
+    s[:, 2] = np.unwrap(s[:, 2])
+    return 0.5 * (s[:-1] + s[1:])
+
 
 def box_constraints(
     tunnels: Sequence[Tunnel],
@@ -123,6 +153,7 @@ def box_constraints(
     active: np.ndarray | None = None,
     consecutive: bool = False,
     free_ends: bool = True,
+    midpoints: bool | np.ndarray = False,
 ) -> BoxConstraints:
     """Constraints (7a)/(7b) from tunnels of ``N_R + 1`` boxes each, for ``N_fe`` elements.
 
@@ -130,6 +161,11 @@ def box_constraints(
     ``consecutive``: node i is also held in the box of node i-1, so that both ends of every
     element lie in one convex box (a recovery option; doubles the slots).
     ``free_ends``: no box constraint at nodes 0 and N, whose states eq. (3) fixes anyway.
+    ``midpoints`` (a flag, or one per element): the pose halfway through element i (nodes
+    i -> i+1) also lies in the box of node i and in that of node i+1 (``mid``). Each corner (or disc centre) then moves from box
+    i into box i+1 through their common part: the first half-element within one convex box,
+    the second within the other, so the car stays clear between the nodes too, up to the
+    corners' arcs bulging off their chords (``r (1 - cos(dtheta/4))``, millimetres).
     The active (point, box) pairs of each node are packed into the fewest slots, so the paper's
     two-disc form needs 2 slots, the footprint form 4 and a mixed tunnel 4.
     """
@@ -161,18 +197,32 @@ def box_constraints(
                     continue
                 row += [(t, src[i]) for t in range(m) if act[t, src[i]]]
         entries.append(row)
-    n_slots = max(1, max(len(r) for r in entries))
-    A = np.zeros((n_fe + 1, n_slots, 4, 2))
-    b = np.full((n_fe + 1, n_slots, 4), np.inf)
-    off = np.zeros((n_fe + 1, n_slots, 2))
-    a_mask = np.zeros((n_fe + 1, n_slots), bool)
-    for i, row in enumerate(entries):
-        for j, (t, kb) in enumerate(row):
-            A[i, j] = A_t[t, kb]
-            b[i, j] = b_t[t, kb]
-            off[i, j] = off_t[t]
-            a_mask[i, j] = True
-    return BoxConstraints(off, A, b, a_mask)
+
+    def pack(entries, mid=None):
+        n_e = len(entries)
+        n_slots = max(1, max(len(r) for r in entries))
+        A = np.zeros((n_e, n_slots, 4, 2))
+        b = np.full((n_e, n_slots, 4), np.inf)
+        off = np.zeros((n_e, n_slots, 2))
+        a_mask = np.zeros((n_e, n_slots), bool)
+        for i, row in enumerate(entries):
+            for j, (t, kb) in enumerate(row):
+                A[i, j] = A_t[t, kb]
+                b[i, j] = b_t[t, kb]
+                off[i, j] = off_t[t]
+                a_mask[i, j] = True
+        return BoxConstraints(off, A, b, a_mask, mid)
+
+    mid = None
+    sel = np.broadcast_to(np.asarray(midpoints, bool), (n_fe,))
+    if sel.any():  # element i: its midpoint in the boxes of nodes i and i+1
+        mid_entries = []
+        for i in range(n_fe):
+            boxes = [idx[i]] if idx[i + 1] == idx[i] else [idx[i], idx[i + 1]]
+            row = [(t, kb) for kb in boxes for t in range(m) if act[t, kb]] if sel[i] else []
+            mid_entries.append(row)
+        mid = pack(mid_entries)
+    return pack(entries, mid)
 
 
 # ---------------------------------------------------------------------------- row form
@@ -183,45 +233,56 @@ class LinearRows:
     Row r of node k reads ``c[k,r,0] x + c[k,r,1] y + c[k,r,2] cos(th) + c[k,r,3] sin(th) <=
     ub[k,r]``: for a point at offset ``o`` in the vehicle frame and a box half-plane ``a.p <= b``,
     ``a.(x, y) + a.R(th) o = a.(x, y) + (a_x o_x + a_y o_y) cos th + (a_y o_x - a_x o_y) sin th``.
-    Padding rows (``ub = inf``) impose nothing. ``pruned``: rows left out because a kept row
-    dominates them (see :func:`linear_rows`); ``ends_free``: nodes 0 and N carry no rows.
+    ``mid_coef`` / ``mid_ub`` (N, R_mid): the same for the pose halfway through each element
+    (``R_mid = 0``: none). Padding rows (``ub = inf``) impose nothing. ``pruned``: rows left out
+    because a kept row dominates them (see :func:`linear_rows`); ``ends_free``: nodes 0 and N
+    carry no node rows.
     """
 
     coef: np.ndarray  # (N+1, R, 4)
     ub: np.ndarray  # (N+1, R)
     pruned: int
     ends_free: bool
+    mid_coef: np.ndarray | None = None  # (N, R_mid, 4)
+    mid_ub: np.ndarray | None = None  # (N, R_mid)
 
     @property
     def n_rows(self) -> int:
         return int(self.coef.shape[1])
 
-    def residual(self, states: np.ndarray) -> np.ndarray:
-        """``lhs - ub`` of every row (N+1, R) at the given states (N+1, >=3); <= 0 inside."""
+    @property
+    def n_mid_rows(self) -> int:
+        return 0 if self.mid_coef is None else int(self.mid_coef.shape[1])
+
+    @staticmethod
+    def _residual(coef, ub, states):
         s = np.asarray(states, float)
         basis = np.stack([s[:, 0], s[:, 1], np.cos(s[:, 2]), np.sin(s[:, 2])], axis=1)
-        lhs = np.einsum("krj,kj->kr", self.coef, basis)
-        return np.where(
-            np.isfinite(self.ub), lhs - np.where(np.isfinite(self.ub), self.ub, 0), -np.inf
-        )
+        lhs = np.einsum("krj,kj->kr", coef, basis)
+        fin = np.isfinite(ub)
+        return np.where(fin, lhs - np.where(fin, ub, 0.0), -np.inf)
+
+    def residual(self, states: np.ndarray) -> np.ndarray:
+        """``lhs - ub`` of every node row (N+1, R) at the given states (N+1, >=3); <= 0 inside."""
+        return self._residual(self.coef, self.ub, states)
+
+    def max_residual(self, states: np.ndarray) -> float:
+        """The largest residual over node rows and midpoint rows (m)."""
+        v = float(np.max(self.residual(states), initial=-np.inf))
+        if self.n_mid_rows:
+            mid = element_midpoints(states)
+            v = max(
+                v, float(np.max(self._residual(self.mid_coef, self.mid_ub, mid), initial=-np.inf))
+            )
+        return v
 
 
-def linear_rows(
-    constraints: BoxConstraints, headings: np.ndarray | None = None, prune: bool = True
-) -> LinearRows:
-    """The rows of the OCP from point-in-box constraints, with dominated rows left out.
-
-    Four slots of a node that hold the four corners of the car in one box (the footprint form)
-    give 16 half-plane rows, but for a box side with normal ``n`` only the two corners of the
-    car's side facing ``n`` can be outermost while the heading stays within 90 degrees of the
-    heading they were picked for (``headings``, per node: the initial guess's). So 8 of the 16
-    rows are dominated and dropped: the same feasible set for such headings, half the
-    inequalities. :func:`solve_tunnel_ocp` checks every original row after the solve and
-    solves again without pruning if one is violated. Other slots (discs, or anything that is
-    not one box shared by four corners of an axis-aligned rectangle) keep their four rows.
-    """
-    n1, n_s = constraints.n_nodes, constraints.n_slots
-    A, b, off, act = constraints.A, constraints.b, constraints.offsets, constraints.active
+def _rows_of(
+    bc: BoxConstraints, headings: np.ndarray | None, prune: bool
+) -> tuple[np.ndarray, np.ndarray, int, np.ndarray]:
+    """(coef, ub, number pruned, kept rows per entry) of one :class:`BoxConstraints`."""
+    n1, n_s = bc.n_nodes, bc.n_slots
+    A, b, off, act = bc.A, bc.b, bc.offsets, bc.active
     keep = np.broadcast_to(act[:, :, None], (n1, n_s, _ROWS)).copy()
     pruned = 0
     if prune and headings is not None:
@@ -246,8 +307,7 @@ def linear_rows(
             on_x = np.abs(mx) >= np.abs(my)
             q = np.where(on_x, np.sign(mx) * ox[..., None], np.sign(my) * oy[..., None])
             q_group = np.where(same[..., None], q[:, None, :, :], -np.inf).max(axis=2)
-            outer = q >= q_group
-            drop = rect[..., None] & ~outer
+            drop = rect[..., None] & ~(q >= q_group)
             pruned = int(drop.sum())
             keep &= ~drop
     flat = keep.reshape(n1, n_s * _ROWS)
@@ -262,51 +322,98 @@ def linear_rows(
     coef = np.stack([ax, ay, ax * px + ay * py, ay * px - ax * py], axis=-1)
     coef = np.where(valid[..., None], coef, 0.0)
     ub = np.where(valid, b[k, j, r], np.inf)
+    return coef, ub, pruned, counts
+
+
+def linear_rows(
+    constraints: BoxConstraints, headings: np.ndarray | None = None, prune: bool = True
+) -> LinearRows:
+    """The rows of the OCP from point-in-box constraints, with dominated rows left out.
+
+    Four slots of a node that hold the four corners of the car in one box (the footprint form)
+    give 16 half-plane rows, but for a box side with normal ``n`` only the two corners of the
+    car's side facing ``n`` can be outermost while the heading stays within 90 degrees of the
+    heading they were picked for (``headings``, per node: the initial guess's). So 8 of the 16
+    rows are dominated and dropped: the same feasible set for such headings, half the
+    inequalities. :func:`solve_tunnel_ocp` checks every original row after the solve and
+    solves again without pruning if one is violated. Other slots (discs, or anything that is
+    not one box shared by four corners of an axis-aligned rectangle) keep their four rows.
+    Midpoint constraints (``constraints.mid``) are pruned alike with the mean heading of the
+    element's two nodes.
+    """
+    coef, ub, pruned, counts = _rows_of(constraints, headings, prune)
+    mid_coef = mid_ub = None
+    if constraints.mid is not None:
+        mh = None
+        if prune and headings is not None:
+            h = np.unwrap(np.asarray(headings, float).reshape(-1))
+            mh = 0.5 * (h[:-1] + h[1:])
+        mid_coef, mid_ub, p_mid, _ = _rows_of(constraints.mid, mh, prune)
+        pruned += p_mid
     ends_free = bool(counts[0] == 0 and counts[-1] == 0)
-    return LinearRows(coef, ub, pruned, ends_free)
+    return LinearRows(coef, ub, pruned, ends_free, mid_coef, mid_ub)
 
 
 # ---------------------------------------------------------------------------- the problem
-def _row_path(n_rows: int):
-    def path(is_last, s, aux, p_k, glob):
-        x, y = s[0], s[1]
-        c, sn = ca.cos(s[2]), ca.sin(s[2])
-        return ca.vertcat(
-            *[
-                p_k[4 * r] * x + p_k[4 * r + 1] * y + p_k[4 * r + 2] * c + p_k[4 * r + 3] * sn
-                for r in range(n_rows)
-            ]
-        )
+def _row_path(n: int, n_rows: int, n_mid: int):
+    """Path rows of one stage: node rows, then (stages 0..N-1) the rows of the element's
+    midpoint ``s + dt/2 f(s, u)`` (``dt = T / n``, eq. (1))."""
+
+    def lin(p, off, x, y, th, count):
+        c, sn = ca.cos(th), ca.sin(th)
+        return [
+            p[off + 4 * r] * x
+            + p[off + 4 * r + 1] * y
+            + p[off + 4 * r + 2] * c
+            + p[off + 4 * r + 3] * sn
+            for r in range(count)
+        ]
+
+    def path(is_last, s, u, p_k, glob):
+        rows = lin(p_k, 0, s[0], s[1], s[2], n_rows)
+        if n_mid and not is_last:
+            h = s[5] / (2 * n)
+            v = s[3]
+            xm = s[0] + h * v * ca.cos(s[2])
+            ym = s[1] + h * v * ca.sin(s[2])
+            thm = s[2] + h * v * ca.tan(s[4]) / glob[0]
+            rows += lin(p_k, 4 * n_rows, xm, ym, thm, n_mid)
+        return ca.vertcat(*rows)
 
     return path
 
 
 @functools.lru_cache(maxsize=32)
-def _cached_problem(n: int, n_rows: int, ends_free: bool, settings: SolverSettings) -> StageProblem:
+def _cached_problem(
+    n: int, n_rows: int, n_mid: int, ends_free: bool, settings: SolverSettings
+) -> StageProblem:
+    n_path = n_rows + n_mid
     return StageProblem(
         n=n,
         n_aux=0,
-        n_path=n_rows,
-        n_stage_param=4 * n_rows,
+        n_path=n_path,
+        n_stage_param=4 * n_path,
         n_glob_param=0,
-        path=_row_path(n_rows),
+        path=_row_path(n, n_rows, n_mid),
         settings=settings,
-        n_path_first=0 if ends_free else None,
-        n_path_last=0 if ends_free else None,
+        n_path_first=0 if ends_free and not n_mid else None,
+        n_path_last=0 if ends_free else n_rows,
+        path_with_controls=bool(n_mid),
     )
 
 
 def row_problem(
-    n: int, n_rows: int, settings: SolverSettings, ends_free: bool = True
+    n: int, n_rows: int, settings: SolverSettings, ends_free: bool = True, n_mid: int = 0
 ) -> tuple[StageProblem, float]:
-    """The built solver for ``n`` elements and ``n_rows`` rows per node, from the cache.
+    """The built solver for ``n`` elements, ``n_rows`` rows per node and ``n_mid`` rows per
+    element midpoint, from the cache.
 
-    ``ends_free``: nodes 0 and N have no rows. Returns the problem and the time spent building
-    it now (0 when it was cached).
+    ``ends_free``: nodes 0 and N have no node rows. Returns the problem and the time spent
+    building it now (0 when it was cached).
     """
     key = replace(settings, time_limit=None)
     before = _cached_problem.cache_info().misses
-    prob = _cached_problem(int(n), int(n_rows), bool(ends_free), key)
+    prob = _cached_problem(int(n), int(n_rows), int(n_mid), bool(ends_free), key)
     built = _cached_problem.cache_info().misses > before
     return prob, (prob.build_time if built else 0.0)
 
@@ -349,8 +456,8 @@ def solve_tunnel_ocp(
     sol = _solve_rows(guess, bnd, rows, vehicle, weights, settings, limit)
     if rows.pruned and sol.trajectory is not None:
         # a dropped row can only bind if the heading turned 90 degrees from the guess's
-        kept = float(np.max(rows.residual(sol.trajectory.states), initial=0.0))
-        every = float(np.max(constraints.violation(sol.trajectory.states), initial=0.0))
+        kept = max(rows.max_residual(sol.trajectory.states), 0.0)
+        every = max(constraints.max_violation(sol.trajectory.states), 0.0)
         if every > kept + 1e-7:
             full = linear_rows(constraints, None, prune=False)
             again = _solve_rows(guess, bnd, full, vehicle, weights, settings, limit)
@@ -367,11 +474,35 @@ def solve_tunnel_ocp(
 
 def _solve_rows(guess, bnd, rows: LinearRows, vehicle, weights, settings, limit) -> OcpSolution:
     n = rows.coef.shape[0] - 1
-    prob, build_time = row_problem(n, rows.n_rows, settings, ends_free=rows.ends_free)
-    sp = rows.coef.reshape(n + 1, 4 * rows.n_rows)
-    ub = rows.ub[1:-1] if rows.ends_free else rows.ub
-    ubg = ub.reshape(-1)
+    n_mid = rows.n_mid_rows
+    prob, build_time = row_problem(n, rows.n_rows, settings, rows.ends_free, n_mid)
+    coef, ub = rows.coef, rows.ub
+    if n_mid:  # stage k: node rows, then element k's midpoint rows (none at stage N)
+        pad_c = np.zeros((1, n_mid, 4))
+        pad_u = np.full((1, n_mid), np.inf)
+        coef = np.concatenate([coef, np.concatenate([rows.mid_coef, pad_c])], axis=1)
+        ub = np.concatenate([ub, np.concatenate([rows.mid_ub, pad_u])], axis=1)
+    sp = coef.reshape(n + 1, -1)
+    parts = []
+    for k in range(n + 1):  # the bounds of the rows each stage has
+        if k == n:
+            parts.append(ub[k, : 0 if rows.ends_free else rows.n_rows])
+        elif k == 0 and rows.ends_free and not n_mid:
+            continue
+        else:
+            parts.append(ub[k])
+    ubg = np.concatenate(parts) if parts else np.zeros(0)
+    # padding rows read 0 <= ub: give them a finite bound. With both bounds infinite fatrop
+    # keeps state of such rows from one solve to the next (results then depend on what the
+    # same solver instance solved before); 0 <= 1 is always true and costs nothing.
+    ubg = np.where(np.isfinite(ubg), ubg, _PAD_BOUND)
     lbg = np.full_like(ubg, -np.inf)
     sol = prob.solve(vehicle, weights, bnd, guess, sp, np.zeros(0), lbg, ubg, time_limit=limit)
-    extra = dict(sol.extra, n_rows=rows.n_rows, pruned_rows=rows.pruned, compiled=prob.compiled)
+    extra = dict(
+        sol.extra,
+        n_rows=rows.n_rows,
+        n_mid_rows=n_mid,
+        pruned_rows=rows.pruned,
+        compiled=prob.compiled,
+    )
     return replace(sol, build_time=build_time, extra=extra)
