@@ -49,6 +49,9 @@ __all__ = [
     "DATA_SEED_BASE",
     "Demonstrations",
     "load_minari",
+    "mirror_observations",
+    "mirror_actions",
+    "with_mirror",
     "ObsNormalizer",
     "PolicySpec",
     "BCConfig",
@@ -213,6 +216,8 @@ class Demonstrations:
                 f"cannot join observations of width {self.observations.shape[1]} and "
                 f"{other.observations.shape[1]}"
             )
+        if len(other) == 0:
+            return self
         shift = int(self.episodes.max()) + 1 if len(self) else 0
         seeds = dict(self.seeds)
         seeds.update({k + shift: v for k, v in other.seeds.items()})
@@ -251,6 +256,45 @@ class Demonstrations:
                 return Demonstrations(f["observations"], f["actions"], f["episodes"], seeds)
         except (OSError, KeyError, ValueError) as exc:
             raise ValueError(f"{str(path)!r} is not a Demonstrations .npz file: {exc}") from exc
+
+
+def mirror_observations(obs: np.ndarray) -> np.ndarray:
+    """TunnelPark-v0 observations of the left-right mirrored world (reflected across the car's
+    axis): ``[v, -phi, gx, -gy, cos, -sin, rays reversed]``; ray k (body angle
+    ``-pi + 2 pi k / n``) becomes ray ``(n - k) mod n`` (angle ``-alpha``). Shape (..., 6 + n)."""
+    o = np.asarray(obs, dtype=np.float32)
+    n = o.shape[-1] - 6
+    if n < 1:
+        raise ValueError(f"observations of width {o.shape[-1]} have no lidar part to mirror")
+    out = o.copy()
+    out[..., 1] = -o[..., 1]
+    out[..., 3] = -o[..., 3]
+    out[..., 5] = -o[..., 5]
+    idx = (n - np.arange(n)) % n
+    out[..., 6:] = o[..., 6:][..., idx]
+    return out
+
+
+def mirror_actions(actions: np.ndarray) -> np.ndarray:
+    """Actions of the mirrored world: ``[a, -omega]`` (normalised)."""
+    a = np.asarray(actions, dtype=np.float32).copy()
+    a[..., 1] = -a[..., 1]
+    return a
+
+
+def with_mirror(demos: Demonstrations) -> Demonstrations:
+    """``demos`` and their left-right mirror images (:func:`mirror_observations`): the task is
+    symmetric, so every labelled state gives a second one. The mirrored episodes get new ids
+    (the same seeds)."""
+    if len(demos) == 0:
+        return demos
+    twin = Demonstrations(
+        mirror_observations(demos.observations),
+        mirror_actions(demos.actions),
+        demos.episodes,
+        demos.seeds,
+    )
+    return demos.concat(twin)
 
 
 def _minari_data_path(path: Path) -> Path:
@@ -528,7 +572,8 @@ class BCConfig:
     (negative log-likelihood of the expert action under the policy's Gaussian; trains the
     std too) or "mse" (squared error of the mean action). ``val_fraction`` of the EPISODES is
     held out for validation; the weights of the epoch with the lowest validation action MSE
-    are kept."""
+    are kept. ``mirror``: train on every state and its left-right mirror image
+    (:func:`with_mirror`; the task is symmetric), doubling the data."""
 
     epochs: int = 60
     batch_size: int = 256
@@ -538,9 +583,12 @@ class BCConfig:
     loss: str = "nll"
     val_fraction: float = 0.1
     seed: int = 0
+    mirror: bool = True
 
     def __post_init__(self) -> None:
         own = "BCConfig"
+        if not isinstance(self.mirror, bool):
+            raise ValueError(f"{own}.mirror must be a bool, got {self.mirror!r}")
         _check_int(own, "epochs", self.epochs, 1)
         _check_int(own, "batch_size", self.batch_size, 1)
         _check_int(own, "seed", self.seed, 0)
@@ -611,6 +659,8 @@ def train_bc(
 
     if len(train) == 0:
         raise ValueError("train_bc: the training set is empty")
+    if config.mirror:
+        train = with_mirror(train)
     gen = torch.Generator().manual_seed(config.seed)
     obs_t = torch.as_tensor(normalizer(train.observations))
     act_t = torch.as_tensor(train.actions)
@@ -831,7 +881,7 @@ def records_to_demos(records: Sequence[EpisodeRecord]) -> Demonstrations:
         seeds[k] = r.seed
         k += 1
     if not obs:
-        d = records[0].observations.shape[1] if records else 0
+        d = max((r.observations.shape[1] for r in records if r.observations.ndim == 2), default=0)
         return Demonstrations.empty(d)
     return Demonstrations(np.concatenate(obs), np.concatenate(lab), np.concatenate(ep), seeds)
 

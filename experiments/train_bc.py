@@ -3,13 +3,14 @@
     python -m experiments.train_bc --dataset DIR [DIR ...] --out MODEL [--epochs 60] [--seed 0]
         [--batch-size 256] [--lr 1e-3] [--val-fraction 0.1] [--loss nll|mse]
         [--net-arch 256 256] [--activation relu|tanh] [--log-std-init -1] [--weight-decay 0]
-        [--threads N] [--all-episodes] [--overwrite]
+        [--no-mirror] [--threads N] [--all-episodes] [--overwrite]
 
 ``--dataset``: Minari datasets of ``TunnelPark-v0`` (``experiments.generate_demos``; the
 dataset's folder or its ``data/`` folder) and/or ``.npz`` files of labelled states written by
 ``experiments.train_dagger`` (``Demonstrations.save``). Only successful expert episodes are used
 unless ``--all-episodes``. A fraction of the EPISODES (``--val-fraction``) is held out for
-validation; the epoch with the lowest validation action error is kept.
+validation; the epoch with the lowest validation action error is kept. Every training state
+is also used mirrored left-right (the task is symmetric; ``--no-mirror`` turns it off).
 
 Writes ``MODEL.zip`` (a vanilla ``stable_baselines3.PPO``: ``PPO.load(MODEL)`` gives it back,
 ``experiments.train_rl --init MODEL`` fine-tunes it, ``experiments.evaluate --policy MODEL``
@@ -41,6 +42,7 @@ from .learning import (
     plot_curves,
     seed_everything,
     train_bc,
+    with_mirror,
 )
 
 
@@ -104,7 +106,7 @@ def fit(
     ``(model, normalizer, history, train, val)``."""
     rng = seed_everything(config.seed)
     train, val = demos.split(config.val_fraction, rng)
-    normalizer = ObsNormalizer.fit(train.observations)
+    normalizer = ObsNormalizer.fit((with_mirror(train) if config.mirror else train).observations)
     model = make_ppo(
         observation_space, gym.spaces.Box(-1.0, 1.0, (2,), np.float32), spec, config.seed
     )
@@ -134,6 +136,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--net-arch", type=int, nargs="+", default=list(s.net_arch))
     p.add_argument("--activation", choices=("relu", "tanh"), default=s.activation)
     p.add_argument("--log-std-init", type=float, default=s.log_std_init)
+    p.add_argument(
+        "--no-mirror", action="store_true",
+        help="do not add the left-right mirror image of every training state",
+    )  # fmt: skip
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     p.add_argument(
         "--all-episodes", action="store_true", help="also learn from failed expert episodes"
@@ -157,6 +163,7 @@ def main(argv: list[str] | None = None) -> int:
             loss=args.loss,
             val_fraction=args.val_fraction,
             seed=args.seed,
+            mirror=not args.no_mirror,
         )
     except ValueError as exc:
         raise SystemExit(f"train_bc: {exc}") from None

@@ -65,6 +65,7 @@ from .learning import (
     records_to_demos,
     seed_everything,
     train_bc,
+    with_mirror,
 )
 
 
@@ -235,7 +236,7 @@ def run_dagger(
         raise RuntimeError("round 0 produced no labelled states (every expert episode failed?)")
     st0.collect_seconds = time.perf_counter() - t0
     # ---------------------------------------------------------------- round 0: first fit
-    normalizer = ObsNormalizer.fit(data.observations)
+    normalizer = _fit_normalizer(data, config.bc.mirror)
     model = make_ppo(obs_space, act_space, config.policy, config.seed)
     bc0 = BCConfig(**{**_fields(config.bc), "epochs": config.epochs, "seed": config.seed})
     model_path = _fit_round(model, normalizer, data, bc0, st0, out, config, progress, command)
@@ -262,7 +263,7 @@ def run_dagger(
         st.new_states = len(new)
         st.collect_seconds = time.perf_counter() - t1
         if config.from_scratch:
-            normalizer = ObsNormalizer.fit(data.observations)
+            normalizer = _fit_normalizer(data, config.bc.mirror)
             model = make_ppo(obs_space, act_space, config.policy, config.seed + r)
             epochs = config.epochs
         else:
@@ -282,6 +283,10 @@ def run_dagger(
     (out / "final.json").write_text(json.dumps(final_meta, indent=2) + "\n")
     plot_success(stats, config, out / "success_per_round.png")
     return stats
+
+
+def _fit_normalizer(data: Demonstrations, mirror: bool) -> ObsNormalizer:
+    return ObsNormalizer.fit((with_mirror(data) if mirror else data).observations)
 
 
 def _fields(obj) -> dict[str, Any]:
@@ -451,6 +456,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--net-arch", type=int, nargs="+", default=list(s.net_arch))
     p.add_argument("--activation", choices=("relu", "tanh"), default=s.activation)
     p.add_argument("--log-std-init", type=float, default=s.log_std_init)
+    p.add_argument("--no-mirror", action="store_true", help="no mirrored training states")
     p.add_argument("--threads", type=int, default=0, help="torch threads for training")
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--no-progress", action="store_true")
@@ -488,6 +494,7 @@ def main(argv: list[str] | None = None) -> int:
                 val_fraction=args.val_fraction,
                 loss=args.loss,
                 seed=args.seed,
+                mirror=not args.no_mirror,
             ),
             policy=PolicySpec(tuple(args.net_arch), args.activation, args.log_std_init),
         )

@@ -546,7 +546,46 @@ def test_a_hung_episode_is_killed_and_reported_while_the_others_go_on():
         assert "timed out" in recs[1].error and recs[1].steps == 0
         for r in (recs[0], recs[2], recs[3]):
             assert not r.error and r.steps > 0
-            np.testing.assert_allclose(r.labels, np.clip(stub_action(r.observations), -1, 1), atol=1e-6)
+            np.testing.assert_allclose(
+                r.labels, np.clip(stub_action(r.observations), -1, 1), atol=1e-6
+            )
         # the pool is whole again: a second run works
         again = col.run(tasks[:1], None, progress=False)
         np.testing.assert_array_equal(again[0].observations, recs[0].observations)
+
+
+def test_mirrored_observations_are_those_of_the_mirrored_world():
+    from dataclasses import replace
+
+    from planners.types import Configuration
+
+    env = gym.make(ENV_ID)
+    for fam, seed in (("perpendicular", 3), ("parallel", 4), ("cluttered", 5)):
+        obs, _ = env.reset(seed=seed, options={"family": fam})
+        sc = env.unwrapped.scenario
+
+        def flip(c: Configuration) -> Configuration:
+            return Configuration(c.x, -c.y, -c.theta, c.v, -c.phi)
+
+        x0, y0, x1, y1 = sc.region
+        twin = replace(
+            sc,
+            start=flip(sc.start),
+            goal=flip(sc.goal),
+            obstacles=tuple(np.asarray(p)[::-1] * [1.0, -1.0] for p in sc.obstacles),
+            region=(x0, -y1, x1, -y0),
+        )
+        obs2, _ = env.reset(options={"scenario": twin})
+        np.testing.assert_allclose(L.mirror_observations(obs), obs2, atol=2e-5)
+        # and a step with mirrored actions stays mirrored
+        env.reset(options={"scenario": sc})
+        o1, *_ = env.step(np.array([0.5, 0.8], np.float32))
+        env.reset(options={"scenario": twin})
+        o2, *_ = env.step(L.mirror_actions(np.array([0.5, 0.8], np.float32)))
+        np.testing.assert_allclose(L.mirror_observations(o1), o2, atol=2e-5)
+    d = L.Demonstrations(
+        np.ones((4, 70)), np.full((4, 2), 0.5), np.array([0, 0, 1, 1]), {0: 7, 1: 8}
+    )
+    both = L.with_mirror(d)
+    assert both.n_episodes == 4 and sorted(both.seeds.values()) == [7, 7, 8, 8]
+    np.testing.assert_array_equal(both.actions[4:, 1], -0.5)
