@@ -36,17 +36,22 @@ class PlannerConfig:
     """Settings of the whole pipeline.
 
     ``search`` configures the hybrid A*; ``time_budget`` (s) bounds the whole plan (the search
-    gets what is left of it); ``verify_step`` (m) is the largest travel between the poses of
-    the exact check; ``n_fe`` is the number of finite elements of the optimiser's grid (the
-    guess handed to it is Traj_P resampled on ``n_fe + 1`` nodes).
+    gets what is left of it). ``optimiser``: the settings of the "full" stage, a
+    :class:`planners.tunnel_planner.OptimiserConfig` (None: its defaults; typed loosely so that
+    importing this module does not import casadi).
+
+    ``n_fe`` (the number of finite elements of the OCP grid) and ``verify_step`` (m, the
+    largest travel between the poses of the exact check) are handed on to the optimiser: a
+    value given here overrides the optimiser's own; None (the default) keeps the optimiser's
+    (60 elements, 0.02 m unless ``optimiser`` says otherwise). The coarse stage's exact check
+    uses the same ``verify_step``. :meth:`optimiser_config` is the optimiser configuration
+    the full stage runs with.
     """
 
     search: HybridAStarConfig = field(default_factory=HybridAStarConfig)
     time_budget: float = 10.0
-    verify_step: float = 0.02
-    n_fe: int = 60
-    # settings of the "full" stage: a planners.tunnel_planner.OptimiserConfig (None: defaults);
-    # typed loosely so that importing this module does not import casadi
+    verify_step: float | None = None
+    n_fe: int | None = None
     optimiser: Any = None
 
     def __post_init__(self) -> None:
@@ -56,15 +61,60 @@ class PlannerConfig:
             )
         for name in ("time_budget", "verify_step"):
             val = getattr(self, name)
-            if not (isinstance(val, (int, float)) and math.isfinite(val) and val > 0):
+            if val is None and name == "verify_step":
+                continue
+            if not (
+                isinstance(val, (int, float))
+                and not isinstance(val, bool)
+                and math.isfinite(val)
+                and val > 0
+            ):
                 raise ValueError(
                     f"PlannerConfig.{name} must be a finite positive number, got {val!r}"
                 )
-        if not isinstance(self.n_fe, int) or self.n_fe < 1:
-            raise ValueError(f"PlannerConfig.n_fe must be a positive integer, got {self.n_fe!r}")
+        if self.n_fe is not None and (
+            not isinstance(self.n_fe, (int, np.integer))
+            or isinstance(self.n_fe, bool)
+            or self.n_fe < 2
+        ):
+            raise ValueError(f"PlannerConfig.n_fe must be an integer >= 2, got {self.n_fe!r}")
+        if self.optimiser is not None:
+            # checked by duck typing: importing tunnel_planner here would import casadi
+            if type(self.optimiser).__name__ != "OptimiserConfig":
+                raise ValueError(
+                    "PlannerConfig.optimiser must be a planners.tunnel_planner.OptimiserConfig "
+                    f"or None, got {type(self.optimiser).__name__}"
+                )
+
+    @property
+    def coarse_verify_step(self) -> float:
+        """The exact check's step (m) of the coarse stage: ``verify_step``, else the
+        optimiser's, else 0.02."""
+        if self.verify_step is not None:
+            return float(self.verify_step)
+        if self.optimiser is not None:
+            return float(self.optimiser.verify_step)
+        return _DEFAULT_VERIFY_STEP
+
+    def optimiser_config(self):
+        """The :class:`~planners.tunnel_planner.OptimiserConfig` of the full stage, with
+        ``n_fe`` and ``verify_step`` of this config handed on where they are set (imports
+        casadi)."""
+        from .tunnel_planner import OptimiserConfig
+
+        opt = OptimiserConfig() if self.optimiser is None else self.optimiser
+        changes = {}
+        if self.n_fe is not None and self.n_fe != opt.n_fe:
+            changes["n_fe"] = int(self.n_fe)
+        if self.verify_step is not None and self.verify_step != opt.verify_step:
+            changes["verify_step"] = float(self.verify_step)
+        return opt.with_(**changes) if changes else opt
 
     def with_(self, **changes) -> PlannerConfig:
         return replace(self, **changes)
+
+
+_DEFAULT_VERIFY_STEP = 0.02
 
 
 def _tunnel_planner_available() -> bool:
@@ -167,7 +217,7 @@ def plan(
             path,
             vehicle=vehicle,
             omap=omap,
-            config=config.optimiser,
+            config=config.optimiser_config(),
             deadline=end,
         )
         times.update({k: float(v) for k, v in outcome.times.items()})
@@ -188,7 +238,9 @@ def plan(
 
     # ------------------------------------------------------------ exact check
     t0 = time.perf_counter()
-    report = verify_trajectory(traj_p, ObstacleMap(local), vehicle, max_step=config.verify_step)
+    report = verify_trajectory(
+        traj_p, ObstacleMap(local), vehicle, max_step=config.coarse_verify_step
+    )
     times["verify"] = time.perf_counter() - t0
     info["min_clearance"] = report.min_clearance
     info["verify"] = report.as_dict()

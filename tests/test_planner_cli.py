@@ -161,3 +161,36 @@ def test_time_budget_is_respected():
     assert r.status is PlanStatus.TIMEOUT and r.failed_stage == "coarse"
     # the same task with the default budget succeeds
     assert plan(scen, VEH, stage="coarse").success
+
+
+def test_n_fe_and_verify_step_are_handed_on_to_the_optimiser(monkeypatch):
+    from planners import tunnel_planner
+    from planners.tunnel_planner import OptimiserConfig
+
+    # resolution rules: set here overrides the optimiser's, None keeps the optimiser's
+    assert PlannerConfig().optimiser_config() == OptimiserConfig()
+    cfg = PlannerConfig(n_fe=40, verify_step=0.01).optimiser_config()
+    assert (cfg.n_fe, cfg.verify_step) == (40, 0.01)
+    own = OptimiserConfig(n_fe=120, verify_step=0.03)
+    assert PlannerConfig(optimiser=own).optimiser_config() is own
+    assert PlannerConfig(optimiser=own).coarse_verify_step == 0.03
+    both = PlannerConfig(n_fe=30, optimiser=own).optimiser_config()
+    assert (both.n_fe, both.verify_step) == (30, 0.03)
+    for bad in ({"n_fe": 1}, {"n_fe": 2.5}, {"verify_step": 0.0}, {"optimiser": {"n_fe": 3}}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            PlannerConfig(**bad)
+
+    # and plan() really hands them on: the stage receives them (a spy around the real optimiser)
+    seen = {}
+    real = tunnel_planner.optimise
+
+    def spy(*args, config=None, **kw):
+        seen["config"] = config
+        return real(*args, config=config.with_(refine=False), **kw)
+
+    monkeypatch.setattr(tunnel_planner, "optimise", spy)
+    scen = Scenario.create((0, 0, 0), (8, 0, 0), [box(3, 3, 5, 4)])
+    res = plan(scen, VEH, PlannerConfig(n_fe=24, verify_step=0.015), stage="full")
+    assert (seen["config"].n_fe, seen["config"].verify_step) == (24, 0.015)
+    assert res.success, res.message
+    assert res.info["n_fe"] == 24 and len(res.trajectory) == 25
