@@ -1,7 +1,9 @@
-"""Demonstration: plan a TPCAP case and draw it, then the planner expert (and the shipped learned
-policies, when present) on a few seeded TunnelPark episodes, with the evaluation table.
+"""Demonstration: plan a TPCAP case and draw it, then the planner expert and the shipped policies.
 
-    python -m experiments.demo --out DIR [--overwrite] [--stage coarse|full] [--preset paper|tpcap]
+The expert (and the shipped learned policies, when present) run on a few seeded TunnelPark
+episodes, with the evaluation table.
+
+    python -m experiments.demo --out DIR [--overwrite] [--stage full|coarse] [--preset paper|tpcap]
         [--case Case1] [--family parallel perpendicular] [--episodes 3] [--seed 1000]
         [--policy bc dagger] [--skip-episodes]
 
@@ -33,7 +35,7 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--out", type=Path, required=True, help="output folder (must not exist)")
     ap.add_argument("--overwrite", action="store_true", help="replace an existing --out folder")
-    ap.add_argument("--stage", choices=STAGES, default="coarse")
+    ap.add_argument("--stage", choices=STAGES, default="full", help="planner stage (default: full)")
     ap.add_argument("--preset", choices=sorted(PRESETS), default="paper")
     ap.add_argument("--case", default="Case1", help="TPCAP case name (default Case1)")
     ap.add_argument(
@@ -75,12 +77,19 @@ def main(argv=None) -> int:
     fig = Figure(figsize=(9, 7))
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(111)
-    plot_scenario(ax, scenario, vehicle, title=f"TPCAP {args.case}: {result.status.value}")
+    title = f"TPCAP {args.case}, {args.stage} stage: {result.status.value}"
+    if result.trajectory is not None:
+        title += f", t_f = {result.trajectory.t[-1]:.2f} s"
+    plot_scenario(ax, scenario, vehicle, title=title)
     if result.trajectory is not None:
         plot_footprints(ax, result.trajectory, vehicle, every=1.0)
     path = result.info.get("coarse_path")
     if path is not None:
         plot_coarse_path(ax, path)
+    if result.trajectory is not None and args.stage == "full":
+        xy = result.trajectory.states[:, :2]
+        ax.plot(xy[:, 0], xy[:, 1], "k-", lw=1.2, label="optimised P")
+    if path is not None or args.stage == "full":
         ax.legend(loc="best", fontsize=8)
     stem = args.case.lower()
     fig.savefig(args.out / f"{stem}.png", dpi=120)
