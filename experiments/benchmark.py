@@ -1,14 +1,29 @@
 """Benchmark the planner over folders of TPCAP-format cases.
 
-    python -m experiments.benchmark --cases DIR [--cases DIR2 ...] --stage coarse \\
-        [--preset paper|tpcap] --out OUTDIR [--overwrite] [--workers K] [--time-budget S]
+    python -m experiments.benchmark --cases DIR [--cases DIR2 ...] --stage coarse|full \\
+        [--preset paper|tpcap] [--form footprint|mixed|paper] [--compare full-ocp] \\
+        --out OUTDIR [--overwrite] [--workers K] [--time-budget S] [--figures K]
 
-Writes ``OUTDIR/results.csv`` (one row per case), ``OUTDIR/summary.md`` (success counts and
-median / p90 / max total wall time per folder and overall) and ``OUTDIR/sheet_<folder>.png``
-(every case in its local frame, start at the origin: obstacles, start and goal footprints, the
-coarse path coloured by gear). Times are
-wall seconds measured inside the worker around :func:`planners.planner.plan`; every worker
-first plans a small synthetic case once, so that one-off imports are not charged to a case.
+Writes ``OUTDIR/results.csv`` (one row per case), ``OUTDIR/summary.md`` and
+``OUTDIR/sheet_<folder>.png`` (every case in its local frame, start at the origin: obstacles,
+start and goal footprints, the coarse path coloured by gear). Times are wall seconds measured
+inside the worker around :func:`planners.planner.plan`; every worker first plans a small
+synthetic case once and, for the full stage, builds the OCP solvers it may need
+(:func:`planners.tunnel_planner.prepare_solvers`), so that one-off imports and solver builds
+are not charged to a case.
+
+``--stage full`` adds, per case: the tunnel form used, the TPCAP cost, per-solve OCP times
+(``ocp_first``: the first solve; ``ocp_median``: the median over the case's solves at the
+configured N_fe; ``ocp_max``: the slowest solve of any size) and iterations, the number of
+solves, the number of discs, t_f before refinement; ``--form`` picks the tunnel form
+("paper": the paper's pure two-disc form without refinement, which cannot fit some TPCAP
+slots). ``--compare full-ocp`` also solves the full collision-avoidance OCP from the same
+initial guess (``full_*`` columns, ``solve_ratio`` = ``ocp_first / full_solve``, ``gap_first``
+and ``gap_refined`` = relative t_f difference before and after refinement, ``full_verified``:
+the full OCP's solution passes the exact check between its nodes). The summary then gives
+per-solve OCP medians/maxima, the ratio on the cases with >= 10 obstacles and the t_f gaps
+(over verified full-OCP solutions separately). ``--figures K`` writes the paper-style Figs.
+8-13 (:mod:`experiments.paper_figures`) for K cases into ``OUTDIR/figures``.
 
 Columns: the common ones (folder, case, status, success, failed_stage, tf, the stage's times)
 and the stage's own metrics in ``STAGE_COLUMNS`` — add an entry there (and its times in
@@ -35,33 +50,134 @@ from planners.planner import STAGES, PlannerConfig, plan
 from planners.types import Configuration, Scenario
 from planners.vehicle import PRESETS, preset
 
-__all__ = ["CaseRow", "run_case", "summarise", "main", "STAGE_COLUMNS", "STAGE_TIMES"]
+__all__ = [
+    "BenchSettings",
+    "CaseRow",
+    "FORMS",
+    "COMPARES",
+    "run_case",
+    "summarise",
+    "write_csv",
+    "main",
+    "STAGE_COLUMNS",
+    "STAGE_TIMES",
+    "COMPARE_COLUMNS",
+]
 
-# metrics (keys of PlanResult.info) written for each stage, in column order
+FORMS = ("footprint", "mixed", "paper")
+COMPARES = ("full-ocp",)
+
+# metrics written for each stage, in column order (keys of PlanResult.info, or derived ones
+# filled in by run_case for the full stage)
 STAGE_COLUMNS: dict[str, tuple[str, ...]] = {
     "coarse": ("path_length", "gear_changes", "min_clearance", "expansions", "disc_fit_fraction"),
     "full": (
+        "n_obstacles",
+        "form",
+        "n_discs",
+        "n_footprint_nodes",
+        "tpcap_cost",
+        "tf_before_refine",
+        "refine_iterations",
+        "recoveries",
+        "n_solves",
+        "ocp_first",
+        "ocp_median",
+        "ocp_max",
+        "iters_first",
+        "iters_median",
+        "iterations_total",
+        "compiled",
+        "solver",
+        "min_clearance",
         "path_length",
         "gear_changes",
-        "min_clearance",
         "expansions",
         "disc_fit_fraction",
-        "form",
-        "solver",
-        "iterations_total",
-        "tpcap_cost",
     ),
 }
 # per-stage wall times (keys of PlanResult.times), "total" last
 STAGE_TIMES: dict[str, tuple[str, ...]] = {
     "coarse": ("coarse", "time_course", "verify", "total"),
-    "full": ("coarse", "time_course", "tunnel", "ocp", "verify", "refine", "total"),
+    "full": (
+        "coarse",
+        "time_course",
+        "tunnel",
+        "ocp",
+        "verify",
+        "refine",
+        "solver_build",
+        "total",
+    ),
 }
+# --compare full-ocp (see experiments.compare_ocp.full_ocp_fields)
+COMPARE_COLUMNS = (
+    "full_status",
+    "full_tf",
+    "full_verified",
+    "full_solve",
+    "full_build",
+    "full_iterations",
+    "full_pieces",
+    "solve_ratio",
+    "gap_first",
+    "gap_refined",
+)
+
+
+@dataclass(frozen=True)
+class BenchSettings:
+    """What every case of one benchmark run is planned with.
+
+    ``stage``: "coarse" or "full"; ``preset``: vehicle limits ("paper" = Table I, "tpcap");
+    ``time_budget`` (s): per case; ``form`` (full stage): "footprint", "mixed" or "paper"
+    (:meth:`planners.tunnel_planner.OptimiserConfig.paper`); ``compare``: None or "full-ocp"
+    (full stage only); ``full_time_limit`` (s): wall-clock limit of each full-OCP solve.
+    """
+
+    stage: str = "coarse"
+    preset: str = "paper"
+    time_budget: float = 10.0
+    form: str = "footprint"
+    compare: str | None = None
+    full_time_limit: float = 60.0
+
+    def __post_init__(self) -> None:
+        if self.stage not in STAGES:
+            raise ValueError(f"BenchSettings.stage must be one of {STAGES}, got {self.stage!r}")
+        if self.preset not in PRESETS:
+            raise ValueError(
+                f"BenchSettings.preset must be one of {sorted(PRESETS)}, got {self.preset!r}"
+            )
+        if self.form not in FORMS:
+            raise ValueError(f"BenchSettings.form must be one of {FORMS}, got {self.form!r}")
+        if self.compare is not None and self.compare not in COMPARES:
+            raise ValueError(
+                f"BenchSettings.compare must be None or one of {COMPARES}, got {self.compare!r}"
+            )
+        if self.compare is not None and self.stage != "full":
+            raise ValueError(f"BenchSettings.compare needs stage 'full', got stage {self.stage!r}")
+        for name in ("time_budget", "full_time_limit"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"BenchSettings.{name} must be a positive number, got {v!r}")
+
+    def optimiser(self):
+        """The :class:`~planners.tunnel_planner.OptimiserConfig` of the full stage (imports
+        casadi)."""
+        from planners.tunnel_planner import OptimiserConfig
+
+        return OptimiserConfig.paper() if self.form == "paper" else OptimiserConfig(form=self.form)
+
+    def planner(self) -> PlannerConfig:
+        return PlannerConfig(optimiser=self.optimiser() if self.stage == "full" else None)
 
 
 @dataclass(frozen=True)
 class CaseRow:
-    """One case's outcome: ``values`` for the CSV and the coarse path poses for the sheet."""
+    """One case's outcome: ``values`` for the CSV, the coarse path poses for the sheet and
+    ``extra`` (full stage: ``solve_times`` (s) and ``solve_iterations`` of the case's solves at
+    the configured N_fe)."""
 
     folder: str
     case: str
@@ -84,8 +200,28 @@ def _scalar(v):
     return str(v)
 
 
-def run_case(file: str, folder: str, preset_name: str, stage: str, time_budget: float) -> CaseRow:
+def _solve_columns(info: dict, n_fe: int) -> tuple[dict, dict]:
+    """Per-solve OCP figures of one plan: CSV values and the raw lists (base N_fe only)."""
+    times = list(info.get("solve_times") or ())
+    iters = list(info.get("solve_iterations") or ())
+    sizes = list(info.get("solve_n_fe") or ())
+    base = [i for i, n in enumerate(sizes) if n == n_fe]
+    bt = [times[i] for i in base]
+    bi = [iters[i] for i in base if iters[i] >= 0]
+    vals = {
+        "n_solves": len(times),
+        "ocp_first": times[0] if times else None,
+        "ocp_median": float(np.median(bt)) if bt else None,
+        "ocp_max": max(times) if times else None,
+        "iters_first": iters[0] if iters else None,
+        "iters_median": float(np.median(bi)) if bi else None,
+    }
+    return vals, {"solve_times": bt, "solve_iterations": [iters[i] for i in base]}
+
+
+def run_case(file: str, folder: str, settings: BenchSettings | None = None) -> CaseRow:
     """Plan one case file; unusable files become a row with status ``bad_input``."""
+    settings = BenchSettings() if settings is None else settings
     name = Path(file).stem
     try:
         scenario = load_case(file)
@@ -93,17 +229,27 @@ def run_case(file: str, folder: str, preset_name: str, stage: str, time_budget: 
         return CaseRow(
             folder, name, file, {"status": "bad_input", "success": False, "message": str(exc)}
         )
-    res = plan(scenario, preset(preset_name), PlannerConfig(), stage=stage, time_budget=time_budget)
+    vehicle = preset(settings.preset)
+    config = settings.planner()
+    res = plan(scenario, vehicle, config, stage=settings.stage, time_budget=settings.time_budget)
     vals = {
         "status": res.status.value,
         "success": res.success,
         "failed_stage": res.failed_stage or "",
         "tf": res.tf,
     }
-    for k in STAGE_TIMES[stage]:
+    for k in STAGE_TIMES[settings.stage]:
         vals[f"t_{k}"] = res.times.get(k)
-    for k in STAGE_COLUMNS[stage]:
-        vals[k] = _scalar(res.info.get(k))
+    extra: dict = {}
+    derived: dict = {"n_obstacles": len(scenario.obstacles)}
+    if settings.stage == "full":
+        ocfg = config.optimiser_config()
+        sv, extra = _solve_columns(dict(res.info), ocfg.n_fe)
+        derived.update(sv)
+    for k in STAGE_COLUMNS[settings.stage]:
+        vals[k] = _scalar(derived[k] if k in derived else res.info.get(k))
+    if settings.compare == "full-ocp":
+        vals.update(_compare_full_ocp(scenario, res, vehicle, config, settings))
     vals["message"] = res.message
     cp = res.info.get("coarse_path")
     return CaseRow(
@@ -113,25 +259,72 @@ def run_case(file: str, folder: str, preset_name: str, stage: str, time_budget: 
         vals,
         None if cp is None else np.asarray(cp.poses),
         None if cp is None else np.asarray(cp.directions),
+        extra,
     )
 
 
-def _warm_up(stage: str) -> None:
-    """Plan a tiny open-field case once (imports, caches) so no case pays for them."""
-    box = np.array([[8.0, -1.0], [9.0, -1.0], [9.0, 1.0], [8.0, 1.0]])
-    scen = Scenario.create(Configuration(0, 0, 0), Configuration(4, 2, 0.5), [box])
+def _compare_full_ocp(scenario, res, vehicle, config: PlannerConfig, settings) -> dict:
+    """The full OCP from the tunnel stage's own initial guess (local frame), compared."""
+    from experiments.compare_ocp import full_ocp_fields, initial_guess
+    from planners.geometry import ObstacleMap
+    from planners.optim.full_ocp import FULL_OCP_SETTINGS
+
+    if res.coarse is None:
+        return {"full_status": "no_coarse_path"}
+    local = scenario.to_local()
+    coarse = res.coarse.shifted(-scenario.start.x, -scenario.start.y)
+    ocfg = config.optimiser_config()
+    guess = initial_guess(local, coarse, vehicle, ocfg)
+    info = res.info
+    row = full_ocp_fields(
+        local,
+        guess,
+        vehicle,
+        ocfg,
+        ObstacleMap(local),
+        FULL_OCP_SETTINGS.__class__(
+            name=FULL_OCP_SETTINGS.name,
+            max_iter=FULL_OCP_SETTINGS.max_iter,
+            time_limit=settings.full_time_limit,
+        ),
+        info.get("ocp_time_first"),
+        info.get("tf_before_refine") if res.success else None,
+        res.tf if res.success else None,
+    )
+    return {k: _scalar(row.get(k)) for k in COMPARE_COLUMNS}
+
+
+_WARM_CASE = (
+    Configuration(0, 0, 0),
+    Configuration(4, 2, 0.5),
+    [np.array([[8.0, -1.0], [9.0, -1.0], [9.0, 1.0], [8.0, 1.0]])],
+)
+
+
+def _warm_up(settings: BenchSettings) -> float:
+    """Imports, caches and (full stage) every OCP solver size the stage may need, built before
+    any case is timed. Returns the seconds spent."""
+    t0 = time.perf_counter()
+    scen = Scenario.create(*_WARM_CASE)
     plan(scen, stage="coarse")
+    if settings.stage == "full":
+        from planners.tunnel_planner import prepare_solvers
+
+        prepare_solvers(settings.optimiser())
+        plan(scen, preset(settings.preset), settings.planner(), stage="full")
+    return time.perf_counter() - t0
 
 
-def _worker_init(stage: str) -> None:
-    _warm_up(stage)
+def _worker_init(settings: BenchSettings) -> None:
+    _warm_up(settings)
 
 
-def _columns(stage: str) -> list[str]:
+def _columns(settings: BenchSettings) -> list[str]:
     return (
         ["folder", "case", "status", "success", "failed_stage", "tf"]
-        + [f"t_{k}" for k in STAGE_TIMES[stage]]
-        + list(STAGE_COLUMNS[stage])
+        + [f"t_{k}" for k in STAGE_TIMES[settings.stage]]
+        + list(STAGE_COLUMNS[settings.stage])
+        + (list(COMPARE_COLUMNS) if settings.compare else [])
         + ["message"]
     )
 
@@ -144,8 +337,11 @@ def _fmt(v) -> str:
     return str(v)
 
 
-def write_csv(rows: list[CaseRow], stage: str, path: Path) -> None:
-    cols = _columns(stage)
+def write_csv(rows: list[CaseRow], settings: BenchSettings | str, path: Path) -> None:
+    """The per-case CSV (``settings`` may be a stage name, for the coarse columns)."""
+    if isinstance(settings, str):
+        settings = BenchSettings(stage=settings)
+    cols = _columns(settings)
     with path.open("w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
         w.writerow(cols)
@@ -161,19 +357,33 @@ def _stats(times: list[float]) -> tuple[float, float, float]:
     return float(np.median(a)), float(np.percentile(a, 90)), float(a.max())
 
 
-def summarise(rows: list[CaseRow], stage: str, preset_name: str) -> str:
-    """Markdown: per folder and overall, successes and median / p90 / max total time (s)."""
+def _groups(rows: list[CaseRow]) -> dict[str, list[CaseRow]]:
     groups: dict[str, list[CaseRow]] = {}
     for r in rows:
         groups.setdefault(r.folder, []).append(r)
+    return groups
+
+
+def summarise(
+    rows: list[CaseRow], stage: str | BenchSettings, preset_name: str | None = None
+) -> str:
+    """Markdown: per folder and overall, successes and median / p90 / max total time (s);
+    for the full stage also the per-solve OCP times, the refinement, the paper form's
+    successes (``form="paper"``) and the full-OCP comparison (``compare="full-ocp"``)."""
+    if isinstance(stage, BenchSettings):
+        settings = stage
+    else:
+        settings = BenchSettings(stage=stage, preset=preset_name or "paper")
+    groups = _groups(rows)
+    title = f"# Benchmark: stage `{settings.stage}`, preset `{settings.preset}`"
+    if settings.stage == "full":
+        title += f", form `{settings.form}`"
     lines = [
-        f"# Benchmark: stage `{stage}`, preset `{preset_name}`",
+        title,
         "",
-        "| cases | success | median t [s] | p90 t [s] | max t [s] | median path [m] |",
-        "|---|---|---|---|---|---|",
+        "| folder | cases | success | median t [s] | p90 t [s] | max t [s] | median path [m] |",
+        "|---|---|---|---|---|---|---|",
     ]
-    lines[2] = "| folder " + lines[2]
-    lines[3] = "|---" + lines[3]
 
     def row(label, rs):
         ok = [r for r in rs if r.values.get("success")]
@@ -187,6 +397,8 @@ def summarise(rows: list[CaseRow], stage: str, preset_name: str) -> str:
         lines.append(row(name, rs))
     if len(groups) > 1:
         lines.append(row("**all**", rows))
+    if settings.stage == "full":
+        lines += _full_sections(rows, groups, settings)
     fails = [r for r in rows if not r.values.get("success")]
     lines += ["", f"Failures: {len(fails)}"]
     for r in fails:
@@ -200,6 +412,133 @@ def summarise(rows: list[CaseRow], stage: str, preset_name: str) -> str:
         + ", ".join(f"{r.folder}/{r.case} {r.values.get('t_total') or 0:.2f} s" for r in slow),
     ]
     return "\n".join(lines) + "\n"
+
+
+def _ms(v: float) -> str:
+    return "" if v is None or not math.isfinite(v) else f"{1e3 * v:.1f}"
+
+
+def _full_sections(rows, groups, settings: BenchSettings) -> list[str]:
+    n_fe = settings.optimiser().n_fe
+    lines = [
+        "",
+        f"## OCP solves (N_fe = {n_fe}; every solve: first, repairs, recoveries, refinement)",
+        "",
+        "| folder | solves | median per-solve [ms] | p90 [ms] | max [ms] | median first solve [ms] "
+        "| median iterations | median ms/iteration | cases compiled |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+
+    def solves(label, rs):
+        t = [x for r in rs for x in r.extra.get("solve_times", ())]
+        it = [x for r in rs for x in r.extra.get("solve_iterations", ()) if x >= 0]
+        first = [r.values["ocp_first"] for r in rs if r.values.get("ocp_first") is not None]
+        per_it = [
+            a / b
+            for r in rs
+            for a, b in zip(
+                r.extra.get("solve_times", ()), r.extra.get("solve_iterations", ()), strict=True
+            )
+            if b > 0
+        ]
+        med, p90, mx = _stats(t)
+        comp = sum(1 for r in rs if r.values.get("compiled") is True)
+        mi = f"{np.median(it):.0f}" if it else ""
+        mpi = f"{1e3 * np.median(per_it):.3f}" if per_it else ""
+        return (
+            f"| {label} | {len(t)} | {_ms(med)} | {_ms(p90)} | {_ms(mx)} | "
+            f"{_ms(_stats(first)[0])} | {mi} | {mpi} | {comp}/{len(rs)} |"
+        )
+
+    for name, rs in groups.items():
+        lines.append(solves(name, rs))
+    if len(groups) > 1:
+        lines.append(solves("**all**", rows))
+    # refinement
+    ok = [r for r in rows if r.values.get("success") and r.values.get("tf_before_refine")]
+    if ok:
+        gain = [1.0 - r.values["tf"] / r.values["tf_before_refine"] for r in ok]
+        forms: dict[str, int] = {}
+        for r in ok:
+            forms[str(r.values.get("form"))] = forms.get(str(r.values.get("form")), 0) + 1
+        lines += [
+            "",
+            f"Refinement: t_f lower by {100 * np.median(gain):.2f} % (median), "
+            f"{100 * max(gain):.2f} % (max) than before it; "
+            f"{sum(g > 1e-9 for g in gain)}/{len(ok)} cases improved. Forms used: "
+            + ", ".join(f"{k} {v}" for k, v in sorted(forms.items()))
+            + ".",
+        ]
+    if settings.form == "paper":
+        lines += [
+            "",
+            "## The paper's pure two-disc form",
+            "",
+            "| folder | successes | tunnel failed (no disc cover fits) | other failures |",
+            "|---|---|---|---|",
+        ]
+        for name, rs in groups.items():
+            okn = sum(bool(r.values.get("success")) for r in rs)
+            tf_ = [r.case for r in rs if r.values.get("status") == "tunnel_failed"]
+            other = len(rs) - okn - len(tf_)
+            shown = ", ".join(tf_[:12]) + (" ..." if len(tf_) > 12 else "")
+            lines.append(f"| {name} | {okn}/{len(rs)} | {len(tf_)}: {shown} | {other} |")
+    if settings.compare == "full-ocp":
+        from experiments.compare_ocp import summarise as compare_summary
+
+        mapped = [
+            dict(
+                r.values,
+                tunnel_status=r.values.get("status"),
+                n_obstacles=r.values.get("n_obstacles") or 0,
+            )
+            for r in rows
+            if r.values.get("full_status") not in (None, "no_coarse_path")
+        ]
+        lines += ["", compare_summary(mapped, heading="##").rstrip()]
+        lines.append(
+            f"Full OCP: ipopt (MUMPS), OBCA dual form, limit {settings.full_time_limit:g} s "
+            "per solve."
+        )
+    return lines
+
+
+def _figure_cases(rows: list[CaseRow], k: int) -> list[CaseRow]:
+    """Up to ``k`` successful cases to draw: the first of each folder, then the slowest."""
+    ok = [r for r in rows if r.values.get("success")]
+    picks: list[CaseRow] = []
+    for rs in _groups(ok).values():
+        picks.append(rs[0])
+    for r in sorted(ok, key=lambda r: -(r.values.get("t_total") or 0.0)):
+        if r not in picks:
+            picks.append(r)
+    return picks[:k]
+
+
+def write_figures(rows: list[CaseRow], settings: BenchSettings, out: Path, k: int) -> list[Path]:
+    """The paper-style Figs. 8-13 for up to ``k`` cases (full stage) into ``out``."""
+    from experiments.paper_figures import _coarse_stage, figures_for_case
+
+    written: list[Path] = []
+    if settings.stage != "full" or k <= 0:
+        return written
+    vehicle = preset(settings.preset)
+    out.mkdir(parents=True, exist_ok=True)
+    for r in _figure_cases(rows, k):
+        scen = load_case(r.file).to_local()
+        coarse, _ = _coarse_stage(scen, vehicle)
+        if coarse is None:
+            continue
+        paths = figures_for_case(
+            scen,
+            vehicle,
+            coarse,
+            out,
+            settings.optimiser(),
+            full=settings.compare == "full-ocp",
+        )
+        written += list(paths.values())
+    return written
 
 
 def draw_sheet(rows: list[CaseRow], vehicle, path: Path, cols: int = 5) -> None:
@@ -255,6 +594,24 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--stage", choices=STAGES, default="coarse")
     ap.add_argument("--preset", choices=sorted(PRESETS), default="paper")
+    ap.add_argument(
+        "--form",
+        choices=FORMS,
+        default="footprint",
+        help="tunnel form of the full stage (paper: two discs, no refinement; default footprint)",
+    )
+    ap.add_argument(
+        "--compare",
+        choices=COMPARES,
+        default=None,
+        help="also solve the full collision-avoidance OCP from the same guess (full stage)",
+    )
+    ap.add_argument(
+        "--full-time-limit",
+        type=float,
+        default=60.0,
+        help="wall-clock limit of each full-OCP solve with --compare (s, default 60)",
+    )
     ap.add_argument("--out", type=Path, required=True, help="output folder (must not exist)")
     ap.add_argument("--overwrite", action="store_true", help="replace an existing --out folder")
     ap.add_argument(
@@ -262,16 +619,42 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--time-budget", type=float, default=10.0, help="per-case budget (s)")
     ap.add_argument("--limit", type=int, default=None, help="first N cases of each folder only")
+    ap.add_argument(
+        "--figures",
+        type=int,
+        default=3,
+        help="paper-style figures for this many cases into OUTDIR/figures (full stage; 0: none)",
+    )
     return ap
 
 
+def _load_text() -> str:
+    try:
+        return "{:.2f} {:.2f} {:.2f}".format(*os.getloadavg())
+    except OSError:  # pragma: no cover - not on every platform
+        return "n/a"
+
+
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    ap = build_parser()
+    args = ap.parse_args(argv)
     if args.workers < 1:
         print(f"error: --workers must be >= 1, got {args.workers}", file=sys.stderr)
         return 2
-    if not (args.time_budget > 0 and math.isfinite(args.time_budget)):
-        print(f"error: --time-budget must be positive, got {args.time_budget}", file=sys.stderr)
+    if args.figures < 0:
+        print(f"error: --figures must be >= 0, got {args.figures}", file=sys.stderr)
+        return 2
+    try:
+        settings = BenchSettings(
+            stage=args.stage,
+            preset=args.preset,
+            time_budget=args.time_budget,
+            form=args.form,
+            compare=args.compare,
+            full_time_limit=args.full_time_limit,
+        )
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
         return 2
     jobs = []
     try:
@@ -292,33 +675,39 @@ def main(argv=None) -> int:
 
     from tqdm import tqdm
 
-    t0 = time.perf_counter()
+    load_start = _load_text()
     rows: list[CaseRow] = []
-    call = (args.preset, args.stage, args.time_budget)
     if args.workers == 1:
-        _warm_up(args.stage)
+        warm = _warm_up(settings)
+        t0 = time.perf_counter()
         for f, folder in tqdm(jobs, desc="cases", unit="case"):
-            rows.append(run_case(f, folder, *call))
+            rows.append(run_case(f, folder, settings))
     else:
+        warm = math.nan
+        t0 = time.perf_counter()
         with ProcessPoolExecutor(
-            max_workers=args.workers, initializer=_worker_init, initargs=(args.stage,)
+            max_workers=args.workers, initializer=_worker_init, initargs=(settings,)
         ) as pool:
-            futs = [pool.submit(run_case, f, folder, *call) for f, folder in jobs]
+            futs = [pool.submit(run_case, f, folder, settings) for f, folder in jobs]
             for fut in tqdm(futs, desc="cases", unit="case"):
                 rows.append(fut.result())
     wall = time.perf_counter() - t0
 
-    write_csv(rows, args.stage, args.out / "results.csv")
-    text = summarise(rows, args.stage, args.preset)
-    text += f"\nWall time {wall:.1f} s with {args.workers} worker(s) on {os.cpu_count()} CPUs.\n"
+    write_csv(rows, settings, args.out / "results.csv")
+    text = summarise(rows, settings)
+    text += (
+        f"\nWall time {wall:.1f} s with {args.workers} worker(s) on {os.cpu_count()} CPUs"
+        + (f" (+ {warm:.1f} s warm-up and solver builds)" if math.isfinite(warm) else "")
+        + f"; load average (1, 5, 15 min) {load_start} at the start, {_load_text()} at the end.\n"
+    )
     (args.out / "summary.md").write_text(text, encoding="utf-8")
     vehicle = preset(args.preset)
-    by_folder: dict[str, list[CaseRow]] = {}
-    for r in rows:
-        by_folder.setdefault(r.folder, []).append(r)
-    for folder, rs in by_folder.items():
+    for folder, rs in _groups(rows).items():
         draw_sheet(rs, vehicle, args.out / f"sheet_{folder}.png", cols=5 if len(rs) <= 30 else 10)
+    figs = write_figures(rows, settings, args.out / "figures", args.figures)
     print(text)
+    if figs:
+        print(f"{len(figs)} figures in {args.out / 'figures'}")
     return 0
 
 

@@ -47,7 +47,15 @@ from planners.tunnel_planner import (
 from planners.types import Scenario, Trajectory
 from planners.vehicle import VehicleParams, preset
 
-__all__ = ["COLUMNS", "compare_case", "summarise", "run", "main"]
+__all__ = [
+    "COLUMNS",
+    "compare_case",
+    "full_ocp_fields",
+    "initial_guess",
+    "summarise",
+    "run",
+    "main",
+]
 
 COLUMNS = (
     "case",
@@ -83,6 +91,48 @@ def initial_guess(
     return ref
 
 
+def full_ocp_fields(
+    scenario: Scenario,
+    guess: Trajectory,
+    vehicle: VehicleParams,
+    config: OptimiserConfig,
+    omap: ObstacleMap,
+    full_settings: SolverSettings | None = None,
+    tunnel_solve_first: float | None = None,
+    tunnel_tf_first: float | None = None,
+    tunnel_tf_refined: float | None = None,
+) -> dict[str, Any]:
+    """The full OCP from ``guess`` (local frame) and its comparison with a tunnel result.
+
+    Returns ``full_status, full_tf`` (None unless the solver converged), ``full_solve`` (s),
+    ``full_build`` (s), ``full_iterations``, ``full_pieces`` (convex obstacle pieces),
+    ``full_verified`` (the exact check between nodes; None without a trajectory),
+    ``solve_ratio`` (``tunnel_solve_first / full_solve``) and ``gap_first`` / ``gap_refined``
+    (``(tunnel t_f - full t_f) / full t_f``; None where either side is missing).
+    """
+    full_settings = FULL_OCP_SETTINGS if full_settings is None else full_settings
+    full = solve_full_ocp(scenario, guess, vehicle, config.weights, full_settings, n_fe=config.n_fe)
+    verified = None
+    if full.trajectory is not None:
+        verified = verify_trajectory(full.trajectory, omap, vehicle, max_step=config.verify_step).ok
+    row: dict[str, Any] = dict(
+        full_status=full.status.value,
+        full_tf=full.tf if full.success else None,
+        full_solve=full.solve_time,
+        full_build=full.build_time,
+        full_iterations=full.iterations,
+        full_pieces=full.extra.get("n_pieces"),
+        full_verified=verified,
+    )
+    fs = row["full_solve"]
+    row["solve_ratio"] = tunnel_solve_first / fs if tunnel_solve_first is not None and fs else None
+    for key, tf in (("gap_first", tunnel_tf_first), ("gap_refined", tunnel_tf_refined)):
+        row[key] = (
+            (tf - row["full_tf"]) / row["full_tf"] if tf is not None and row["full_tf"] else None
+        )
+    return row
+
+
 def compare_case(
     scenario: Scenario,
     coarse: Trajectory,
@@ -93,7 +143,6 @@ def compare_case(
 ) -> dict[str, Any]:
     """One row of the comparison for a scenario (local frame) and its Traj_P ``coarse``."""
     config = OptimiserConfig() if config is None else config
-    full_settings = FULL_OCP_SETTINGS if full_settings is None else full_settings
     omap = ObstacleMap(scenario) if omap is None else omap
     row: dict[str, Any] = {"case": scenario.name, "n_obstacles": len(scenario.obstacles)}
     out = optimise(scenario, coarse, None, vehicle, omap, config)
@@ -107,28 +156,19 @@ def compare_case(
         tunnel_total=out.times.get("optimise"),
     )
     guess = initial_guess(scenario, coarse, vehicle, config)
-    full = solve_full_ocp(scenario, guess, vehicle, config.weights, full_settings, n_fe=config.n_fe)
-    verified = None
-    if full.trajectory is not None:
-        verified = verify_trajectory(full.trajectory, omap, vehicle, max_step=config.verify_step).ok
     row.update(
-        full_status=full.status.value,
-        full_tf=full.tf if full.success else None,
-        full_solve=full.solve_time,
-        full_build=full.build_time,
-        full_iterations=full.iterations,
-        full_pieces=full.extra.get("n_pieces"),
-        full_verified=verified,
-    )
-    ts, fs = row["tunnel_solve_first"], row["full_solve"]
-    row["solve_ratio"] = ts / fs if ts is not None and fs else None
-    for key, tf in (
-        ("gap_first", row["tunnel_tf_first"]),
-        ("gap_refined", row["tunnel_tf_refined"]),
-    ):
-        row[key] = (
-            (tf - row["full_tf"]) / row["full_tf"] if tf is not None and row["full_tf"] else None
+        full_ocp_fields(
+            scenario,
+            guess,
+            vehicle,
+            config,
+            omap,
+            full_settings,
+            row["tunnel_solve_first"],
+            row["tunnel_tf_first"],
+            row["tunnel_tf_refined"],
         )
+    )
     return row
 
 
@@ -137,15 +177,22 @@ def _median(xs):
     return (float(np.median(xs)), len(xs)) if xs else (float("nan"), 0)
 
 
-def summarise(rows: Sequence[dict[str, Any]]) -> str:
-    """A markdown summary: solve-time ratios and t_f gaps, overall and for >= 10 obstacles."""
-    lines = ["# Tunnel OCP vs full collision-avoidance OCP", ""]
-    both = [r for r in rows if r["tunnel_status"] == "ok" and r["full_status"] == "ok"]
+def summarise(rows: Sequence[dict[str, Any]], heading: str | None = "#") -> str:
+    """A markdown summary: solve-time ratios and t_f gaps, overall and for >= 10 obstacles.
+
+    Rows need ``tunnel_status``, ``full_status``, ``n_obstacles``, ``full_verified``,
+    ``solve_ratio``, ``gap_first`` and ``gap_refined``. The gaps are given twice: over every
+    case both OCPs solved, and over those whose full-OCP solution also passes the exact check
+    (the full OCP avoids the obstacles at its nodes only). ``heading``: the markdown level of
+    the title (None: no title).
+    """
+    lines = [f"{heading} Tunnel OCP vs full collision-avoidance OCP", ""] if heading else []
+    both = [r for r in rows if r.get("tunnel_status") == "ok" and r.get("full_status") == "ok"]
+    n_ver = sum(bool(r.get("full_verified")) for r in rows if r.get("full_status") == "ok")
     lines.append(
-        f"Cases: {len(rows)}; tunnel OK {sum(r['tunnel_status'] == 'ok' for r in rows)}, "
-        f"full OK {sum(r['full_status'] == 'ok' for r in rows)}, both {len(both)}; full OCP "
-        f"solutions passing the exact check between nodes: "
-        f"{sum(bool(r['full_verified']) for r in rows if r['full_status'] == 'ok')}."
+        f"Cases: {len(rows)}; tunnel OK {sum(r.get('tunnel_status') == 'ok' for r in rows)}, "
+        f"full OK {sum(r.get('full_status') == 'ok' for r in rows)}, both {len(both)}; full OCP "
+        f"solutions passing the exact check between nodes: {n_ver}."
     )
     lines += [
         "",
@@ -157,23 +204,28 @@ def summarise(rows: Sequence[dict[str, Any]]) -> str:
         ("all", both),
         (">= 10 obstacles", [r for r in both if r["n_obstacles"] >= 10]),
         ("< 10 obstacles", [r for r in both if r["n_obstacles"] < 10]),
+        ("full OCP verified", [r for r in both if r.get("full_verified")]),
+        (
+            "full OCP verified, >= 10 obstacles",
+            [r for r in both if r.get("full_verified") and r["n_obstacles"] >= 10],
+        ),
     ):
         if not sel:
             lines.append(f"| {name} | 0 | | | | | | |")
             continue
-        ratio = [r["solve_ratio"] for r in sel]
-        g1 = [r["gap_first"] for r in sel]
-        g2 = [r["gap_refined"] for r in sel]
-        within = sum(1 for g in g2 if g is not None and g <= 0.03)
+        ratio = [r["solve_ratio"] for r in sel if r.get("solve_ratio") is not None]
+        g1 = [r["gap_first"] for r in sel if r.get("gap_first") is not None]
+        g2 = [r["gap_refined"] for r in sel if r.get("gap_refined") is not None]
+        within = sum(1 for g in g2 if g <= 0.03)
         lines.append(
-            f"| {name} | {len(sel)} | {_median(ratio)[0]:.3f} | {max(ratio):.3f} | "
+            f"| {name} | {len(sel)} | {_median(ratio)[0]:.4f} | {max(ratio, default=math.nan):.4f} | "
             f"{100 * _median(g1)[0]:+.2f} % | {100 * _median(g2)[0]:+.2f} % | "
-            f"{100 * max(g2):+.2f} % | {within}/{len(sel)} |"
+            f"{100 * max(g2, default=math.nan):+.2f} % | {within}/{len(sel)} |"
         )
     lines += [
         "",
         "Gap = (tunnel t_f - full t_f) / full t_f; negative: the tunnel OCP found the "
-        "better local optimum. Ratio = tunnel OCP solve / full OCP solve (build times "
+        "better local optimum. Ratio = first tunnel OCP solve / full OCP solve (build times "
         "excluded, same N_fe and initial guess).",
     ]
     return "\n".join(lines) + "\n"

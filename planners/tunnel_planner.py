@@ -721,7 +721,10 @@ def optimise(
 
     ``info`` holds: ``form`` (discs/mixed/footprint actually used), ``n_discs``,
     ``n_footprint_nodes``, ``solver``, ``solver_status``, ``iterations`` (final solve),
-    ``iterations_total``, ``ocp_time_first`` (s, the first solve), ``tf``, ``tf_before_refine``,
+    ``iterations_total``, ``ocp_time_first`` (s, the first solve), ``solve_times`` (s),
+    ``solve_iterations`` and ``solve_n_fe`` (one entry per OCP solve in call order: first
+    attempt, repairs, recoveries, refinement), ``n_solves``, ``compiled`` (whether the final
+    solve ran compiled NLP functions), ``tf``, ``tf_before_refine``,
     ``refine_iterations``, ``tf_history``, ``recoveries``, ``attempts`` (each tried variant and
     its outcome), ``min_clearance`` (m), ``cost`` (objective (4)), ``tpcap_cost``,
     ``max_defect`` (Euler defect), ``bound_violation``, ``n_fe``.
@@ -742,6 +745,7 @@ def optimise(
     iters_total = 0
     ocp_first = None
     build_total = 0.0
+    solve_log: list[tuple[float, int, int]] = []  # (solve time, iterations, N_fe) of each solve
 
     def log(c: _Candidate) -> None:
         nonlocal iters_total, ocp_first, build_total
@@ -752,6 +756,7 @@ def optimise(
                 continue
             iters_total += max(sol.iterations, 0)
             build_total += sol.build_time
+            solve_log.append((sol.solve_time, sol.iterations, c.attempt.n_fe))
             if ocp_first is None:
                 ocp_first = sol.solve_time
         if c.solution is not None:
@@ -827,6 +832,7 @@ def optimise(
             0,
             n_first,
             coarse_path,
+            solve_log,
         )
 
     # ------------------------------------------------------------------ refinement (item 7)
@@ -878,6 +884,7 @@ def optimise(
         n_ref,
         n_first,
         coarse_path,
+        solve_log,
     )
 
 
@@ -893,6 +900,7 @@ def _outcome(
     n_ref: int,
     n_first: int,
     coarse_path: Any,
+    solve_log: list | None = None,
 ) -> OptimiseOutcome:
     times = dict(clock.times)
     times.setdefault("refine", 0.0)
@@ -910,6 +918,11 @@ def _outcome(
         "ocp_time_first": ocp_first,
         "attempts": attempts_log,
         "recoveries": max(0, n_first - 1),
+        "solve_times": [float(t) for t, _, _ in solve_log or ()],
+        "solve_iterations": [int(i) for _, i, _ in solve_log or ()],
+        "solve_n_fe": [int(n) for _, _, n in solve_log or ()],
+        "n_solves": len(solve_log or ()),
+        "compiled": None if c.solution is None else c.solution.extra.get("compiled"),
     }
     if coarse_path is not None and hasattr(coarse_path, "disc_fit_fraction"):
         info["coarse_disc_fit_fraction"] = float(coarse_path.disc_fit_fraction)
