@@ -198,7 +198,16 @@ def plan(
 
     # ------------------------------------------------------------ time course
     t0 = time.perf_counter()
-    course = TimeCourse(path, vehicle)
+    if stage == "full":
+        # The optimiser's initial guess is the paper's Traj_P: the minimum-time speed profile
+        # with the path's steer held per primitive (its steering rate is unbounded at steer
+        # changes; the OCP enforces eq. (2)). Measured on TPCAP, a guess that also keeps
+        # |omega| <= Omega_max solved no more cases and no shorter t_f, and lost Case7.
+        course = TimeCourse(path, vehicle, limit_steer_rate=False)
+    else:
+        # The coarse stage's own result keeps every bound of eq. (2), omega included, and the
+        # steer of the boundary conditions (3) at both ends.
+        course = TimeCourse(path, vehicle, phi_start=local.start.phi, phi_end=local.goal.phi)
     traj_p = course.trajectory()
     times["time_course"] = time.perf_counter() - t0
 

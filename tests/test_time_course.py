@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from planners.hybrid_astar import CoarsePath
-from planners.time_course import SpeedProfile, TimeCourse, min_time, time_course
+from planners.time_course import GridProfile, SpeedProfile, TimeCourse, min_time, time_course
 from planners.vehicle import VehicleParams
 
 VEH = VehicleParams()
@@ -128,3 +128,103 @@ def test_bad_input_raises():
         TimeCourse("path", VEH)
     with pytest.raises(ValueError, match="n_intervals"):
         time_course(straight_path(2.0), VEH).resampled(0)
+
+
+def steering_path(pieces, step=0.05, wheelbase=2.8):
+    """A path of (travel m, steer rad, gear) pieces integrated exactly (arcs and straights)."""
+    x = y = th = s_tot = 0.0
+    poses, dirs, phis, ss = [(0.0, 0.0, 0.0)], [], [], [0.0]
+    for length, phi, gear in pieces:
+        n = max(1, math.ceil(length / step))
+        ds = length / n
+        kappa = math.tan(phi) / wheelbase
+        for _ in range(n):
+            if abs(kappa) < 1e-12:
+                x += gear * ds * math.cos(th)
+                y += gear * ds * math.sin(th)
+            else:
+                th1 = th + gear * ds * kappa
+                x += (math.sin(th1) - math.sin(th)) / kappa
+                y -= (math.cos(th1) - math.cos(th)) / kappa
+                th = th1
+            poses.append((x, y, th))
+            dirs.append(gear)
+            phis.append(phi)
+            s_tot += ds
+            ss.append(s_tot)
+    dirs.append(dirs[-1])
+    phis.append(phis[-1])
+    m = len(poses)
+    return CoarsePath(
+        np.array(poses), np.array(dirs), np.array(phis), np.array(ss), np.ones(m, bool)
+    )
+
+
+WIGGLE = [(3.0, 0.5, 1), (2.0, 0.0, 1), (3.0, -0.7, 1), (2.5, 0.7, -1), (1.5, 0.0, -1)]
+
+
+@pytest.mark.parametrize("veh", [VEH, VehicleParams.tpcap()])
+def test_steer_rate_bound_holds_where_the_path_steer_jumps(veh):
+    path = steering_path(WIGGLE)
+    tc = TimeCourse(path, veh, phi_start=0.0, phi_end=0.0)
+    for traj in (tc.trajectory(), tc.resampled(60)):
+        assert np.all(np.abs(traj.omega) <= veh.omega_max + TOL)
+        assert np.all(np.abs(traj.a) <= veh.a_max + TOL)
+        assert np.all(np.abs(traj.v) <= veh.v_max + TOL)
+        assert np.all(np.abs(traj.phi) <= veh.phi_max + TOL)
+        assert traj.phi[0] == 0.0 and traj.phi[-1] == 0.0
+        assert traj.v[0] == 0.0 and traj.v[-1] == 0.0
+        # explicit Euler in v and phi holds node to node
+        dt = np.diff(traj.t)
+        np.testing.assert_allclose(traj.v[1:], traj.v[:-1] + traj.a[:-1] * dt, atol=1e-9)
+        np.testing.assert_allclose(traj.phi[1:], traj.phi[:-1] + traj.omega[:-1] * dt, atol=1e-9)
+    traj = tc.trajectory()
+    np.testing.assert_allclose(
+        tc.velocity(tc.time_at(path.s[list(path.gear_changes)])), 0.0, atol=1e-12
+    )
+    assert traj.gear_changes() == 1
+    # the paper's profile (steer held per sample) needs an unbounded rate at the jumps, and is
+    # faster: the bound costs time, never saves it
+    paper = TimeCourse(path, veh, limit_steer_rate=False)
+    assert np.max(np.abs(paper.trajectory().omega)) > 10 * veh.omega_max
+    assert tc.duration > paper.duration
+
+
+def test_steer_is_the_moving_average_of_the_held_steer():
+    """Far from the ends the steer at travel s is the mean of the held steer over s +- ramp/2."""
+    path = steering_path(WIGGLE)
+    ramp = 1.2
+    tc = TimeCourse(path, VEH, steer_ramp=ramp)
+    s = np.linspace(1.0, path.s[-1] - 1.0, 37)
+    fine = np.linspace(-0.5 * ramp, 0.5 * ramp, 24001)
+
+    def held(q):
+        return path.phi[np.clip(np.searchsorted(path.s, q, side="right") - 1, 0, len(path.s) - 2)]
+
+    expected = [np.mean(held(si + fine)) for si in s]
+    np.testing.assert_allclose(tc._phi_at(s), expected, atol=2e-4)
+
+
+def test_grid_profile_under_a_constant_limit_is_the_analytic_minimum_time():
+    for d, lim in ((10.0, 1.5), (0.8, 3.0), (25.0, 0.3)):
+        nodes = np.linspace(0.0, d, 2001)
+        prof = GridProfile.build(nodes, np.full(nodes.shape, lim), VEH.a_max)
+        assert prof.duration == pytest.approx(min_time(d, lim, VEH.a_max), rel=2e-3)
+        assert prof.duration >= min_time(d, lim, VEH.a_max) - 1e-12
+        tau = np.linspace(0.0, prof.duration, 101)
+        np.testing.assert_allclose(prof.time_at(prof.travel(tau)), tau, atol=1e-9)
+        assert np.all(prof.speed(tau) <= lim + 1e-12)
+
+
+def test_the_coarse_stage_result_keeps_every_bound_of_eq_2():
+    from planners.io import benchmark_dir, load_case
+    from planners.planner import plan
+
+    for veh in (VEH, VehicleParams.tpcap()):
+        res = plan(load_case(benchmark_dir("tpcap") / "Case1.csv"), veh, stage="coarse")
+        traj = res.trajectory
+        assert res.status.value == "ok"
+        for arr, bound in ((traj.v, veh.v_max), (traj.phi, veh.phi_max), (traj.a, veh.a_max)):
+            assert np.max(np.abs(arr)) <= bound + TOL
+        assert np.max(np.abs(traj.omega)) <= veh.omega_max + TOL
+        assert traj.phi[0] == 0.0 and traj.phi[-1] == 0.0  # the case's rest configurations
