@@ -154,12 +154,12 @@ class GridProfile:
         ds = np.diff(x)
         if x.ndim != 1 or len(x) < 2 or np.any(ds <= 0):
             raise ValueError("GridProfile nodes must be increasing, at least two")
-        w = np.minimum(np.asarray(limit, dtype=float), np.inf) ** 2
+        w = np.asarray(limit, dtype=float) ** 2
         w[0] = w[-1] = 0.0
-        for i in range(len(ds)):
-            w[i + 1] = min(w[i + 1], w[i] + 2.0 * a_max * ds[i])
-        for i in range(len(ds) - 1, -1, -1):
-            w[i] = min(w[i], w[i + 1] + 2.0 * a_max * ds[i])
+        # forward pass w_i = min_j<=i (w_j + 2 a (x_i - x_j)), backward likewise: running minima
+        two_a = 2.0 * a_max
+        w = two_a * x + np.minimum.accumulate(w - two_a * x)
+        w = np.minimum(w, -two_a * x + np.minimum.accumulate((w + two_a * x)[::-1])[::-1])
         v = np.sqrt(np.maximum(w, 0.0))
         dt = 2.0 * ds / (v[:-1] + v[1:])
         times = np.concatenate([[0.0], np.cumsum(dt)])
@@ -173,8 +173,10 @@ class GridProfile:
 
     @property
     def breakpoints(self) -> np.ndarray:
-        """Local travel of the interior nodes (where the acceleration may change)."""
-        return self.nodes[1:-1]
+        """Local travel of the interior nodes where the acceleration changes."""
+        acc = self._acc(np.arange(len(self.nodes) - 1))
+        change = np.abs(np.diff(acc)) > 1e-9 * max(1.0, float(np.max(np.abs(acc))))
+        return self.nodes[1:-1][change]
 
     def _cell_t(self, tau):
         tau = np.clip(np.asarray(tau, dtype=float), 0.0, self.duration)
@@ -390,13 +392,12 @@ class TimeCourse:
         return Trajectory(t, states, controls)
 
     def trajectory(self) -> Trajectory:
-        """Traj_P with a node at every path sample and at every phase switch (so that ``a`` is
-        exactly piecewise constant: ``controls[k]`` is the acceleration over [t_k, t_{k+1}))."""
+        """Traj_P with a node at every path sample and wherever the acceleration changes (so
+        that ``controls[k]`` is the acceleration over [t_k, t_{k+1}), exactly where the profile
+        is analytic; elsewhere the mean over the interval, bounded as the profile is)."""
         s = [self.path.s]
         for p in self.profiles:
             s.append(p.s0 + p.breakpoints)
-        if self._grid is not None:
-            s.append(self._grid)
         s = np.unique(np.concatenate(s))
         t = self.time_at(s)
         keep = np.concatenate([[True], np.diff(t) > 1e-9])
