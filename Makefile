@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 OUT ?= out
 
-.PHONY: all install demo test test-slow bench bench-coarse bench-full bench-env bench-expert lint format clean
+.PHONY: all install demo test test-slow bench bench-coarse bench-full bench-env bench-env-highway bench-expert lint format clean
 
 all: test
 
@@ -40,6 +40,11 @@ bench-full: $(STAMP)
 
 bench-env: $(STAMP)
 	$(BIN)/python -m experiments.bench_env
+
+# highway-env is an optional extra: installed here, only for the side-by-side run.
+bench-env-highway: $(STAMP)
+	$(BIN)/pip install -q -e '.[highway]'
+	$(BIN)/python -m experiments.bench_env --vs-highway
 
 bench-expert: $(STAMP)
 	$(BIN)/python -m experiments.bench_expert
