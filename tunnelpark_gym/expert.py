@@ -93,18 +93,23 @@ __all__ = [
     "DECISIONS",
     "PLAN_STATUS_CODES",
     "REPLAN_RUNGS",
+    "SOLVE_RUNGS",
     "REFERENCE_VARIANTS",
     "lqr_gains",
     "executable_reference",
     "linearise",
     "splice",
+    "time_scaled",
 ]
 
 FEEDBACK_MODES = ("lqr", "replan", "none")
 #: what a decision did: first plan of the episode, track the plan, track after predicting the
 #: closed loop from a deviated state, re-solve, or nothing (failed)
 DECISIONS = ("plan", "track", "check", "replan", "failed")
-REPLAN_RUNGS = ("window", "remaining", "full")
+REPLAN_RUNGS = ("keep", "rejoin", "slow", "window", "remaining", "full")
+#: the rungs that solve an OCP (a new plan from the car's state); ``keep``, ``rejoin`` and
+#: ``slow`` only certify the tracker's closed loop on (a re-timing of) the plan it has
+SOLVE_RUNGS = ("window", "remaining", "full")
 #: how a plan is laid on the env's grid (:func:`executable_reference`)
 REFERENCE_VARIANTS = ("smooth", "nodes")
 #: integer codes of the planner statuses (for numeric dataset infos); -1: no plan yet
@@ -153,6 +158,18 @@ class ExpertConfig:
     + 1), ``window_solver`` (its own cached solvers; fatrop is bounded by ``max_iter``).
     ``remaining_budget`` / ``full_budget`` (s): time limits of the other rungs.
 
+    Certified rungs (no OCP): ``keep`` accepts the current plan when the tracker's predicted
+    closed loop from the car's state parks clear of everything; ``rejoin`` re-times the plan so
+    that the tracker aims at one of its ``rejoin_candidates`` reference steps nearest the car
+    within ``rejoin_span`` s of now (distance of P in m plus ``rejoin_heading_weight`` m/rad
+    times the heading error plus ``rejoin_speed_weight`` s times the speed error) and accepts the
+    first whose predicted closed loop parks clear; ``slow`` does the same on the plan's path
+    driven slower, time-scaled by each of ``slow_factors`` (speeds times kappa, a times kappa^2,
+    omega times kappa: the same verified path, more time for the steering to catch up), from the
+    current and the best rejoin step. While the car is where an accepted prediction
+    says (within ``certified_tolerance`` in m, rad, m/s and rad of every state entry) the
+    prediction still holds and no check or re-solve is made.
+
     Between the tracking and the re-solve thresholds: once the deviation passes
     ``check_position`` (m) or ``check_heading`` (rad), the closed loop from the current state
     is predicted (as below) and a failing prediction triggers a re-solve; the next check waits
@@ -195,6 +212,12 @@ class ExpertConfig:
     )
     remaining_budget: float = 1.0
     full_budget: float = 3.0
+    rejoin_span: float = 3.0
+    rejoin_candidates: int = 3
+    slow_factors: tuple[float, ...] = (0.8, 0.6)
+    rejoin_heading_weight: float = 2.0
+    rejoin_speed_weight: float = 0.5
+    certified_tolerance: float = 1e-3
     references: tuple[str, ...] = REFERENCE_VARIANTS
     authority: float = 0.8
     check_execution: bool = True
@@ -235,13 +258,24 @@ class ExpertConfig:
             "retry_margin",
             "remaining_budget",
             "full_budget",
+            "rejoin_span",
+            "certified_tolerance",
         ):
             object.__setattr__(self, name, _num(own, name, getattr(self, name)))
         if not (0.0 < _num(own, "authority", self.authority) <= 1.0):
             raise ValueError(f"{own}.authority must be in (0, 1], got {self.authority!r}")
+        for name in ("rejoin_heading_weight", "rejoin_speed_weight"):
+            object.__setattr__(self, name, _num(own, name, getattr(self, name), strict=False))
         object.__setattr__(
             self, "replan_cooldown", _int(own, "replan_cooldown", self.replan_cooldown, 0)
         )
+        object.__setattr__(
+            self, "rejoin_candidates", _int(own, "rejoin_candidates", self.rejoin_candidates, 1)
+        )
+        factors = tuple(self.slow_factors)
+        if any(not (0.0 < _num(own, "slow_factors", f) < 1.0) for f in factors):
+            raise ValueError(f"{own}.slow_factors must lie in (0, 1), got {self.slow_factors!r}")
+        object.__setattr__(self, "slow_factors", tuple(float(f) for f in factors))
         sizes = tuple(sorted(_int(own, "window_elements", n, 2) for n in self.window_elements))
         if not sizes:
             raise ValueError(f"{own}.window_elements must name at least one size")
@@ -563,6 +597,30 @@ def splice(
     return Trajectory(t, states, controls)
 
 
+def time_scaled(traj: Trajectory, tau: float, kappa: float) -> tuple[Trajectory, float]:
+    """The part of ``traj`` from its last node at or before plan time ``tau`` on, driven
+    ``kappa`` times as fast (0 < kappa): times divided by kappa (from 0), v times kappa, a times
+    kappa^2, omega times kappa; x, y, theta and phi (the path and its steering) unchanged, so an
+    explicit-Euler plan stays one. Returns (the piece, the plan time of its first node)."""
+    if not kappa > 0.0:
+        raise ValueError(f"kappa must be positive, got {kappa!r}")
+    k0 = max(0, int(np.searchsorted(traj.t, tau, side="right")) - 1)
+    k0 = min(k0, len(traj.t) - 2)
+    t = (traj.t[k0:] - traj.t[k0]) / kappa
+    states = traj.states[k0:].copy()
+    states[:, 3] *= kappa
+    controls = traj.controls[k0:].copy()
+    controls[:, 0] *= kappa**2
+    controls[:, 1] *= kappa
+    return Trajectory(t, states, controls), float(traj.t[k0])
+
+
+def _reach(vehicle: VehicleParams) -> float:
+    """Distance (m) from P to the farthest point of the car body."""
+    front = math.hypot(vehicle.wheelbase + vehicle.front_hang, vehicle.width / 2.0)
+    return max(front, math.hypot(vehicle.rear_hang, vehicle.width / 2.0))
+
+
 def _join(first: Trajectory, rest: Trajectory, tau: float) -> Trajectory:
     """``first`` followed by ``rest`` after its plan time ``tau`` (``first`` ends at rest(tau))."""
     keep = rest.t > tau + 1e-6
@@ -600,6 +658,9 @@ class _Tracker:
         self.predicted_safe = False
         self.attempts: list[tuple[str, str, float]] = []
         self.checked_dev = 0.0
+        #: the last accepted closed-loop prediction: (env time of its first state, states)
+        self.certified: tuple[float, np.ndarray] | None = None
+        self._prediction: tuple[float, np.ndarray] | None = None
         self.info: dict[str, Any] = {}
 
     # ---------------------------------------------------------------- episode
@@ -610,6 +671,7 @@ class _Tracker:
         self.result = None
         self.failed = False
         self.predicted_safe = False
+        self.certified = None
         self.cooldown = 0
         self.n_replans = 0
         self.n_replan_failures = 0
@@ -664,6 +726,7 @@ class _Tracker:
         self.ref = ref
         self.checked_dev = 0.0
         self.predicted_safe = safe
+        self.certified = self._prediction if safe else None
         self.base.set_overlay(
             trajectory=ref.trajectory, tunnels=ref.tunnels, label=f"planner expert ({ref.source})"
         )
@@ -711,17 +774,44 @@ class _Tracker:
                 break
         return np.array(xs), np.array(us).reshape(-1, 2), parked
 
-    def predict_execution(self, ref: Reference, state: np.ndarray, t: float) -> tuple[bool, float]:
+    def predict_execution(
+        self, ref: Reference, state: np.ndarray, t: float, clearance: bool = True
+    ) -> tuple[bool, float]:
         """Will tracking ``ref`` from ``state`` at env time ``t`` park without touching
-        anything? The closed loop (:meth:`closed_loop`) checked exactly
-        (:func:`planners.geometry.verify_trajectory`: the car rectangle at <= ``check_step`` m
-        of travel, between the steps too). Returns (clear and parked, least clearance in m)."""
+        anything? The closed loop (:meth:`closed_loop`) checked exactly (the car rectangle
+        against every obstacle at <= ``check_step`` m of travel, between the steps too: the test
+        of :func:`planners.geometry.verify_trajectory` with no margin). Returns (clear and
+        parked, least clearance in m); the clearance is only computed where the loop fails and
+        ``clearance`` is asked for (else it is ``inf``). The prediction is kept (see
+        :meth:`_adopt`: an adopted one certifies the states it predicts)."""
         states, _, parked = self.closed_loop(ref, state, t)
+        self._prediction = (float(t), states)
         if len(states) < 2:
             return parked, math.inf
         run = Trajectory(np.arange(len(states)) * self.base.dt, states, np.zeros((len(states), 2)))
-        rep = verify_trajectory(run, self.omap, self.base.vehicle, max_step=self.config.check_step)
-        return bool(rep.ok and parked), float(rep.min_clearance)
+        veh = self.base.vehicle
+        box = np.array(veh.body_box())
+        _, poses = run.densified_poses(self.config.check_step, _reach(veh))
+        hit = bool(np.any(self.omap.rects_collide(poses, box)))
+        if not hit and parked:
+            return True, math.inf
+        if not clearance:
+            return False, math.inf
+        rep = verify_trajectory(run, self.omap, veh, max_step=self.config.check_step)
+        return False, float(rep.min_clearance)
+
+    def on_certified(self, state: np.ndarray, t: float) -> bool:
+        """Is the car where the last accepted closed-loop prediction has it at env time ``t``?
+        (Then that prediction, checked clear and parking, still holds from here.)"""
+        if self.certified is None:
+            return False
+        t0, states = self.certified
+        i = int(round((t - t0) / self.base.dt))
+        if not 0 <= i < len(states):
+            return False
+        d = np.asarray(state, float) - states[i]
+        d[2] = (d[2] + math.pi) % (2.0 * math.pi) - math.pi
+        return bool(np.max(np.abs(d)) <= self.config.certified_tolerance)
 
     # ---------------------------------------------------------------- decision
     def decide(self, episode_start: bool) -> np.ndarray:
@@ -758,17 +848,27 @@ class _Tracker:
             pos_err = math.hypot(err[0], err[1])
             cfg = self.config
             lim_p, lim_h, lim_v = cfg.thresholds
-            active = cfg.feedback != "none" and decision == "track"
+            # where an accepted prediction has the car, that prediction (checked clear and
+            # parking) still holds: nothing to check or re-solve, however far from the plan
+            active = (
+                cfg.feedback != "none" and decision == "track" and not self.on_certified(state, t)
+            )
             off = active and (pos_err > lim_p or abs(err[2]) > lim_h or abs(err[3]) > lim_v)
             # a smaller deviation: will the tracker still park clear from here? (checked again
             # when the deviation has grown by check_growth)
             dev = max(pos_err / cfg.check_position, abs(err[2]) / cfg.check_heading)
+            checked = False
             if active and not off and cfg.check_execution and dev > max(1.0, self.checked_dev):
                 decision = "check"
                 self.checked_dev = dev * cfg.check_growth
-                off = not self.predict_execution(ref, state, t)[0]
+                checked = True
+                off = not self.predict_execution(ref, state, t, clearance=False)[0]
+                if not off:
+                    self.certified = self._prediction
             if off and self.cooldown <= 0:
-                rung = self.replan(state, t)
+                # a failed check has just predicted the plan as it is: no "keep" rung again
+                skip = ("keep",) if checked else ()
+                rung = self.replan(state, t, tuple(r for r in cfg.rungs if r not in skip))
                 decision = "replan"
                 if rung is not None:
                     ref = self.ref
@@ -831,23 +931,38 @@ class _Tracker:
         d = np.hypot(poses[:, 0] - state[0], poses[:, 1] - state[1]) + np.abs(dth)
         return float(grid[int(np.argmin(d))])
 
-    def replan(self, state: np.ndarray, t: float) -> str | None:
-        """Re-solve from ``state`` at env time ``t``; the rung that succeeded, or None."""
+    def replan(self, state: np.ndarray, t: float, rungs: Sequence[str] | None = None) -> str | None:
+        """Answer from ``state`` at env time ``t`` along ``rungs`` (default: the configured
+        ladder); the rung that succeeded, or None (the old plan is kept)."""
         self.n_replans += 1
         cfg = self.config
+        rungs = cfg.rungs if rungs is None else tuple(rungs)
         traj = self.ref.trajectory
         tau = self.nearest_plan_time(state, t)
         j = self.ref.index(t)
         u0 = self._first_control(state, self.ref.controls[j])
         self.attempts = []
-        for rung in cfg.rungs:
+        for rung in rungs:
             t0 = time.perf_counter()
-            if rung == "window":
+            if rung == "keep":
+                ok = self.predict_execution(self.ref, state, t, clearance=False)[0]
+                if ok:
+                    self._adopt(self.ref, True)
+                out = "ok" if ok else "closed loop unsafe"
+            elif rung == "rejoin":
+                out = self._rejoin(state, t)
+            elif rung == "slow":
+                out = self._slow(state, t)
+            elif rung == "window":
                 out = self._window(state, t, u0)
             elif rung == "remaining":
                 out = self._remaining(state, tau, u0, traj)
             else:
                 out = self._full(state, u0)
+            if out == "ok":
+                self.attempts.append((rung, "ok", time.perf_counter() - t0))
+                self.rung_counts[rung] += 1
+                return rung
             if isinstance(out, str):
                 self.attempts.append((rung, out, time.perf_counter() - t0))
                 continue
@@ -859,6 +974,45 @@ class _Tracker:
             self.attempts.append((rung, "execution unsafe", time.perf_counter() - t0))
         self.n_replan_failures += 1
         return None
+
+    def rejoin_steps(self, state: np.ndarray, t: float) -> list[int]:
+        """Reference steps (of the current plan) to re-time the plan to, best first: local
+        minima of the distance to ``state`` within ``rejoin_span`` s of now (position of P in m
+        plus weighted heading and speed errors, see :class:`ExpertConfig`), at least 3 steps
+        apart, the current step excluded; at most ``rejoin_candidates``."""
+        cfg = self.config
+        ref = self.ref
+        j = ref.index(t)
+        span = int(math.ceil(cfg.rejoin_span / ref.dt))
+        lo, hi = max(0, j - span), min(ref.n_steps - 1, j + span)
+        rs = ref.states[lo : hi + 1]
+        dth = (rs[:, 2] - state[2] + math.pi) % (2.0 * math.pi) - math.pi
+        d = (
+            np.hypot(rs[:, 0] - state[0], rs[:, 1] - state[1])
+            + cfg.rejoin_heading_weight * np.abs(dth)
+            + cfg.rejoin_speed_weight * np.abs(rs[:, 3] - state[3])
+        )
+        out: list[int] = []
+        for k in np.argsort(d, kind="stable"):
+            i = int(k) + lo
+            if i == j or any(abs(i - o) < 3 for o in out):
+                continue
+            out.append(i)
+            if len(out) >= cfg.rejoin_candidates:
+                break
+        return out
+
+    def _rejoin(self, state: np.ndarray, t: float):
+        """Rejoin rung: the current plan re-timed (the same reference, states and gains, its
+        clock shifted by whole control periods) so that the tracker aims at a reference step
+        near the car (:meth:`rejoin_steps`); adopted when its predicted closed loop parks clear."""
+        ref = self.ref
+        for i in self.rejoin_steps(state, t):
+            cand = replace(ref, t0=float(t) - i * ref.dt, source="rejoin")
+            if self.predict_execution(cand, state, t, clearance=False)[0]:
+                self._adopt(cand, True)
+                return "ok"
+        return "closed loop unsafe"
 
     def _first_control(self, state: np.ndarray, u: np.ndarray) -> np.ndarray:
         """The first control of a re-solve (eq. 3 fixes it): ``u`` kept inside what the bounds
@@ -872,6 +1026,34 @@ class _Tracker:
 
     def _start(self, state: np.ndarray, u0: np.ndarray) -> Configuration:
         return Configuration(*state, a=float(u0[0]), omega=float(u0[1]))
+
+    def _slow(self, state: np.ndarray, t: float):
+        """Slow rung: the plan's path from a little before the car on, time-scaled by each of
+        ``slow_factors`` (:func:`time_scaled`), laid on the grid (:meth:`Reference.build`) and
+        re-timed so that the tracker aims at the current or the best rejoin step (in path
+        terms); adopted when its predicted closed loop parks clear."""
+        cfg = self.config
+        ref = self.ref
+        dt = ref.dt
+        steps = [ref.index(t)] + self.rejoin_steps(state, t)[:1]
+        tau_lo = max(0.0, min(steps) * dt - 1.0)
+        for kappa in cfg.slow_factors:
+            piece, tau0 = time_scaled(ref.trajectory, tau_lo, kappa)
+            if len(piece) < 2:
+                continue
+            slow = None
+            for i in steps:
+                js = int(round((i * dt - tau0) / kappa / dt))
+                t0 = float(t) - js * dt
+                if slow is None:
+                    slow = Reference.build(
+                        piece, t0, dt, self.base.vehicle, cfg, ref.tunnels, "slow", ref.variant
+                    )
+                cand = replace(slow, t0=t0)
+                if self.predict_execution(cand, state, t, clearance=False)[0]:
+                    self._adopt(cand, True)
+                    return "ok"
+        return "closed loop unsafe"
 
     def _window(self, state, t, u0):
         """Window rung: rejoin the plan at its node about ``window`` s ahead (or at the goal,
@@ -1008,13 +1190,20 @@ class PlannerExpert:
         """Forget the current episodes (the next decision plans afresh)."""
         self._trackers = [_Tracker(tr.env, self.config) for tr in self._trackers]
 
-    def replan(self, index: int = 0) -> str | None:
+    def replan(self, index: int = 0, rungs: Sequence[str] | None = None) -> str | None:
         """Re-solve now from env ``index``'s current state (e.g. after moving the car), without
-        waiting for a threshold. Returns the rung that succeeded or None."""
+        waiting for a threshold: a new plan from the car's state along ``rungs`` (default: the
+        configured ladder's :data:`SOLVE_RUNGS`; name ``"keep"`` / ``"rejoin"`` to allow the
+        certified rungs). Returns the rung that succeeded or None."""
         tr = self._trackers[index]
         if tr.ref is None:
             raise ValueError("no plan to re-solve yet: call predict() first")
-        return tr.replan(tr.base.state, float(tr.base.time))
+        if rungs is None:
+            rungs = tuple(r for r in self.config.rungs if r in SOLVE_RUNGS)
+        bad = [r for r in rungs if r not in REPLAN_RUNGS]
+        if bad:
+            raise ValueError(f"rungs must be among {REPLAN_RUNGS}, got {bad!r}")
+        return tr.replan(tr.base.state, float(tr.base.time), rungs)
 
     # ---------------------------------------------------------------- state
     @property
