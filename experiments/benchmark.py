@@ -2,7 +2,7 @@
 
     python -m experiments.benchmark --cases DIR [--cases DIR2 ...] --stage coarse|full \\
         [--preset paper|tpcap] [--form footprint|mixed|paper] [--compare full-ocp] \\
-        --out OUTDIR [--overwrite] [--workers K] [--time-budget S] [--figures K]
+        --out OUTDIR [--overwrite] [--workers K] [--time-budget S] [--figures K] [--compile]
 
 Writes ``OUTDIR/results.csv`` (one row per case), ``OUTDIR/summary.md`` and
 ``OUTDIR/sheet_<folder>.png`` (every case in its local frame, start at the origin: obstacles,
@@ -301,22 +301,23 @@ _WARM_CASE = (
 )
 
 
-def _warm_up(settings: BenchSettings) -> float:
+def _warm_up(settings: BenchSettings, compile: bool = False) -> float:
     """Imports, caches and (full stage) every OCP solver size the stage may need, built before
-    any case is timed. Returns the seconds spent."""
+    any case is timed (``compile``: with compiled NLP functions, see
+    :func:`planners.tunnel_planner.prepare_solvers`). Returns the seconds spent."""
     t0 = time.perf_counter()
     scen = Scenario.create(*_WARM_CASE)
     plan(scen, stage="coarse")
     if settings.stage == "full":
         from planners.tunnel_planner import prepare_solvers
 
-        prepare_solvers(settings.optimiser())
+        prepare_solvers(settings.optimiser(), compile=compile)
         plan(scen, preset(settings.preset), settings.planner(), stage="full")
     return time.perf_counter() - t0
 
 
-def _worker_init(settings: BenchSettings) -> None:
-    _warm_up(settings)
+def _worker_init(settings: BenchSettings, compile: bool = False) -> None:
+    _warm_up(settings, compile)
 
 
 def _columns(settings: BenchSettings) -> list[str]:
@@ -620,6 +621,12 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--time-budget", type=float, default=10.0, help="per-case budget (s)")
     ap.add_argument("--limit", type=int, default=None, help="first N cases of each folder only")
     ap.add_argument(
+        "--compile",
+        action="store_true",
+        help="compile the OCP's NLP functions missing from the on-disk cache before timing "
+        "(tens of seconds per problem size, once per machine; full stage)",
+    )
+    ap.add_argument(
         "--figures",
         type=int,
         default=3,
@@ -678,7 +685,7 @@ def main(argv=None) -> int:
     load_start = _load_text()
     rows: list[CaseRow] = []
     if args.workers == 1:
-        warm = _warm_up(settings)
+        warm = _warm_up(settings, args.compile)
         t0 = time.perf_counter()
         for f, folder in tqdm(jobs, desc="cases", unit="case"):
             rows.append(run_case(f, folder, settings))
@@ -686,7 +693,7 @@ def main(argv=None) -> int:
         warm = math.nan
         t0 = time.perf_counter()
         with ProcessPoolExecutor(
-            max_workers=args.workers, initializer=_worker_init, initargs=(settings,)
+            max_workers=args.workers, initializer=_worker_init, initargs=(settings, args.compile)
         ) as pool:
             futs = [pool.submit(run_case, f, folder, settings) for f, folder in jobs]
             for fut in tqdm(futs, desc="cases", unit="case"):

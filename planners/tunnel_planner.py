@@ -76,9 +76,18 @@ __all__ = [
     "steering_aware_retime",
     "FORM_CHOICES",
     "RECOVERY_STEPS",
+    "TUNNEL_SOLVER",
 ]
 
 FORM_CHOICES = ("mixed", "discs", "footprint")
+# The stage's NLP solver settings: fatrop from Traj_P, a warm start (small initial barrier),
+# stopped at a KKT error of 1e-4 with constraints (dynamics, boxes) met to 1e-6. Measured on
+# the public cases against SolverSettings(): 10-25 % fewer iterations, t_f within 0.1 %, the
+# same solves converged and verified. At most 100 iterations: converged first solves took
+# 16-60 on the TPCAP cases; the solves that fail run into fatrop's restoration phase, which
+# counts against max_iter and had taken up to 1.8 s with 500 (fatrop cannot be stopped by
+# the clock, so max_iter is what bounds a solve in time).
+TUNNEL_SOLVER = SolverSettings(max_iter=100, tol=1e-4, mu_init=1e-2, constr_viol_tol=1e-6)
 RECOVERY_STEPS = ("consecutive", "margin", "denser", "footprint", "more_discs")
 
 
@@ -94,7 +103,7 @@ class OptimiserConfig:
     succeed wherever the coarse stage does; "footprint" has the lower t_f in most cases (the
     disc cover bulges 0.55 m past the sides) at the same cost, hence the default.
     ``n_fe``: finite elements N_fe (60). ``weights``: w1, w2 of cost (4). ``solver``: the NLP
-    solver and its limits; ``fallback_solver``: tried when it does not converge (None, the
+    solver and its limits (default :data:`TUNNEL_SOLVER`); ``fallback_solver``: tried when it does not converge (None, the
     default: on the public cases ipopt never rescued a failed fatrop solve and cost up to its
     time limit each time).
     ``verify_step`` (m): travel between samples of the exact check; ``verify_margin`` (m): the
@@ -118,7 +127,7 @@ class OptimiserConfig:
     form: str = "footprint"
     n_fe: int = 60
     weights: OcpWeights = field(default_factory=OcpWeights)
-    solver: SolverSettings = field(default_factory=SolverSettings)
+    solver: SolverSettings = field(default_factory=lambda: TUNNEL_SOLVER)
     fallback_solver: str | None = None
     verify_step: float = 0.02
     verify_margin: float = 0.0
@@ -633,22 +642,37 @@ def with_steering_dwells(
     return Trajectory(t_new[keep], s_new[keep], u_new[keep])
 
 
-def prepare_solvers(config: OptimiserConfig | None = None, max_denser: int = 2) -> float:
+def prepare_solvers(
+    config: OptimiserConfig | None = None, max_denser: int = 2, compile: bool = False
+) -> float:
     """Build (and cache) the OCP solvers the stage may need, before timing anything.
 
-    Solvers are cached per (N_fe, slots per node, settings); the first use of a size pays its
-    build (about 0.5 s at N_fe = 60, several seconds at 240). This builds the sizes of the first
-    attempt and of up to ``max_denser`` "denser" recoveries, for the slot counts of each form
-    (2 discs, 4 corners, both doubled by "consecutive"). Returns the seconds spent.
+    Solvers are cached per (N_fe, rows per node, midpoint rows, settings); the first use of a
+    size pays its build (about 0.5 s at N_fe = 60, several seconds at 240). This builds the
+    sizes of the first attempt and of up to ``max_denser`` "denser" recoveries, for the row
+    counts of each form (2 discs or 4 pruned corners: 8 rows; "consecutive" doubles them) and,
+    at the first two sizes, those of the local repair (8 node rows with 16 midpoint rows:
+    the boxes of both ends of an element). ``compile``: also compile the NLP functions of the
+    sizes that lack a library in the on-disk cache (:mod:`planners.optim.codegen`; tens of
+    seconds each, once per machine; without a C compiler the solvers stay uncompiled).
+    Returns the seconds spent.
     """
+    from .optim.tunnel_ocp import row_problem
+
     config = OptimiserConfig() if config is None else config
     t0 = time.perf_counter()
     names = {config.solver.name} | ({config.fallback_solver} if config.fallback_solver else set())
     n_slot = {config.tunnel.n_discs, 4, 2 * config.tunnel.n_discs, 8}
     for d in range(max_denser + 1):
+        n = config.n_fe * 2**d
         for name in names:
-            for s in sorted(n_slot):
-                tunnel_problem(config.n_fe * 2**d, s, replace(config.solver, name=name))
+            settings = replace(config.solver, name=name)
+            probs = [tunnel_problem(n, s, settings)[0] for s in sorted(n_slot)]
+            if d < 2:
+                probs.append(row_problem(n, 8, settings, ends_free=True, n_mid=16)[0])
+            if compile:
+                for prob in probs:
+                    prob.use_compiled(compile=True)
     return time.perf_counter() - t0
 
 

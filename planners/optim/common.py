@@ -75,7 +75,10 @@ class SolverSettings:
     compiles a missing library now (tens of seconds, once per machine and structure; see
     :func:`planners.tunnel_planner.prepare_solvers`); "off" never loads one.
     ``jit``: CasADi's in-process JIT instead (compiles at every process start, no cache; off).
-    ``tol``: the solver's convergence tolerance.
+    ``tol``: the solver's convergence tolerance (on the scaled KKT error); ``constr_viol_tol``:
+    the largest constraint violation (dynamics defects, rows; m, rad) it may stop at (None: the
+    solver's default, 1e-4 for both). ``mu_init``: the initial barrier parameter (None: the
+    solver's default, 0.1); a small one suits a good initial guess.
     """
 
     name: str = "fatrop"
@@ -87,6 +90,7 @@ class SolverSettings:
     mu_init: float | None = None
     jit: bool = False
     codegen: str = "cached"
+    constr_viol_tol: float | None = None
 
     def __post_init__(self) -> None:
         if self.name not in SOLVERS:
@@ -111,6 +115,12 @@ class SolverSettings:
             raise ValueError(
                 f"SolverSettings.mu_init must be positive or None, got {self.mu_init!r}"
             )
+        if self.constr_viol_tol is not None and not (
+            math.isfinite(self.constr_viol_tol) and self.constr_viol_tol > 0
+        ):
+            raise ValueError(
+                f"SolverSettings.constr_viol_tol must be positive or None, got {self.constr_viol_tol!r}"
+            )
         if self.codegen not in CODEGEN_MODES:
             raise ValueError(
                 f"SolverSettings.codegen must be one of {CODEGEN_MODES}, got {self.codegen!r}"
@@ -128,6 +138,7 @@ class SolverSettings:
             self.verbose,
             self.linear_solver,
             self.mu_init,
+            self.constr_viol_tol,
         )
 
 
@@ -463,6 +474,11 @@ class StageProblem:
                     "max_iter": int(settings.max_iter),
                     "tol": float(settings.tol),
                     **({"mu_init": settings.mu_init} if settings.mu_init else {}),
+                    **(
+                        {"constr_viol_tol": settings.constr_viol_tol}
+                        if settings.constr_viol_tol
+                        else {}
+                    ),
                 },
             )
         else:
@@ -475,6 +491,11 @@ class StageProblem:
                 "tol": float(settings.tol),
                 "linear_solver": settings.linear_solver,
                 **({"mu_init": settings.mu_init} if settings.mu_init else {}),
+                **(
+                    {"constr_viol_tol": settings.constr_viol_tol}
+                    if settings.constr_viol_tol
+                    else {}
+                ),
             }
         self._opts = opts
         self.solver = ca.nlpsol("ocp", settings.name, nlp, opts)
