@@ -115,7 +115,10 @@ class OptimiserConfig:
     path with the minimum time course, :func:`steering_aware_retime`) or "regrow" (the
     solution itself). ``time_budget`` (s): the stage's own limit (with the caller's
     ``deadline``, the earlier counts). ``refine``: item 7 on/off, at most ``refine_iters``
-    steps, stopping when t_f improves by less than ``refine_tol`` (relative).
+    steps, stopping when t_f improves by less than ``refine_tol`` (relative); no refinement
+    solve starts once the refinement has run ``refine_time`` seconds (None: no such limit;
+    measured on the public cases its median is 0.3 s and the 1 s limit binds on a handful
+    of cases, whose t_f it leaves at the best verified so far).
     ``repair_rounds``: when the exact check finds the car cutting across an obstacle between
     two nodes, the elements around each collision get the midpoint constraint (the pose
     halfway through the element in the boxes of both its nodes; see
@@ -137,6 +140,7 @@ class OptimiserConfig:
     refine_iters: int = 4
     refine_tol: float = 0.01
     refine_modes: tuple[str, ...] = ("retime", "regrow")
+    refine_time: float | None = 1.0
     steering_dwells: bool = True
     time_budget: float | None = 10.0
     repair_rounds: int = 3
@@ -157,6 +161,12 @@ class OptimiserConfig:
         if self.fallback_solver is not None and self.fallback_solver not in SOLVERS:
             raise ValueError(
                 f"OptimiserConfig.fallback_solver must be one of {SOLVERS} or None, got {self.fallback_solver!r}"
+            )
+        if self.refine_time is not None and not (
+            isinstance(self.refine_time, (int, float)) and self.refine_time > 0
+        ):
+            raise ValueError(
+                f"OptimiserConfig.refine_time must be positive seconds or None, got {self.refine_time!r}"
             )
         for name in ("verify_step", "refine_tol"):
             v = getattr(self, name)
@@ -871,7 +881,10 @@ def optimise(
         for _ in range(config.refine_iters):
             found = None
             for mode in config.refine_modes:
-                if clock.left() <= 0:
+                if clock.left() <= 0 or (
+                    config.refine_time is not None
+                    and time.perf_counter() - t_ref >= config.refine_time
+                ):
                     break
                 ref = cur.trajectory
                 if mode == "retime":

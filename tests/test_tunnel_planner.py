@@ -181,6 +181,45 @@ def test_refinement_never_worsens_t_f():
     assert plain.tf == pytest.approx(out.info["tf_before_refine"], rel=1e-6)
 
 
+def test_refinement_time_limit_and_the_per_solve_log():
+    sc, guess = corner_turn()
+    full = optimise(sc, guess, None, VEH, None, OptimiserConfig())
+    info = full.info
+    # one entry per solve, in call order; their sum is part of the stage's OCP time
+    n = info["n_solves"]
+    assert n == len(info["solve_times"]) == len(info["solve_iterations"]) == len(info["solve_n_fe"])
+    assert n >= 1 + info["refine_iterations"]
+    assert info["solve_times"][0] == pytest.approx(info["ocp_time_first"])
+    assert sum(info["solve_times"]) <= full.times["ocp"] + 1e-9
+    assert sum(info["solve_iterations"]) == info["iterations_total"]
+    assert set(info["solve_n_fe"]) == {OptimiserConfig().n_fe}
+    # no refinement solve starts once the refinement has used its time
+    cut = optimise(sc, guess, None, VEH, None, OptimiserConfig(refine_time=1e-9))
+    assert_verified(cut, sc)
+    assert cut.info["refine_iterations"] == 0
+    assert cut.tf == pytest.approx(cut.info["tf_before_refine"])
+    assert cut.tf == pytest.approx(full.info["tf_before_refine"], rel=1e-6)
+
+
+def test_the_stage_respects_its_deadline():
+    import time
+
+    sc, guess = corner_turn()
+    cfg = OptimiserConfig()
+    optimise(sc, guess, None, VEH, None, cfg)  # solvers built, not part of the timing
+    # a budget that ends during the refinement: the best verified trajectory so far, on time
+    for budget in (0.05, 0.3):
+        t0 = time.perf_counter()
+        out = optimise(sc, guess, None, VEH, None, cfg, deadline=t0 + budget)
+        took = time.perf_counter() - t0
+        # the overrun is at most the verification of the last started solve (fatrop cannot be
+        # interrupted; a solve only starts when its worst case fits), well under a second
+        assert took < budget + 0.5, took
+        assert out.status in (PlanStatus.OK, PlanStatus.TIMEOUT)
+        if out.success:
+            assert_verified(out, sc)
+
+
 def test_tpcap_cost_matches_hand_computation():
     n = 10
     t = np.linspace(0, 5, n + 1)
