@@ -40,7 +40,7 @@ import shutil
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -282,11 +282,7 @@ def _compare_full_ocp(scenario, res, vehicle, config: PlannerConfig, settings) -
         vehicle,
         ocfg,
         ObstacleMap(local),
-        FULL_OCP_SETTINGS.__class__(
-            name=FULL_OCP_SETTINGS.name,
-            max_iter=FULL_OCP_SETTINGS.max_iter,
-            time_limit=settings.full_time_limit,
-        ),
+        replace(FULL_OCP_SETTINGS, time_limit=settings.full_time_limit),
         info.get("ocp_time_first"),
         info.get("tf_before_refine") if res.success else None,
         res.tf if res.success else None,

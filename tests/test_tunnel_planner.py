@@ -169,6 +169,21 @@ def test_unsafe_candidates_are_never_returned_and_recovery_fixes_them():
     assert laddered.info["attempts"][0]["status"] == "unsafe_after_verify"
 
 
+def test_prepared_solvers_cover_the_repair_sizes():
+    """After prepare_solvers no solve of the stage (first attempt and local repair) builds."""
+    from planners.tunnel_planner import prepare_solvers
+
+    sc, guess = corner_turn()
+    cfg = OptimiserConfig(
+        form="footprint", n_fe=8, tunnel=OptimiserConfig().tunnel.__class__(n_boxes=9)
+    ).with_(recovery=(), refine=False)
+    assert prepare_solvers(cfg, max_denser=0) >= 0
+    out = optimise(sc, guess, None, VEH, None, cfg)
+    assert_verified(out, sc)
+    assert out.info["attempts"][0]["repaired_elements"] >= 1
+    assert out.times["solver_build"] == 0.0
+
+
 def test_refinement_never_worsens_t_f():
     sc, guess = corner_turn()
     out = optimise(sc, guess, None, VEH, None, OptimiserConfig())
