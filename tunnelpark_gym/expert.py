@@ -691,8 +691,7 @@ class _Tracker:
             # the closed loop would not stay clear of this plan: plan again on twice the elements
             # (the Euler chords' headings then differ half as much from the smooth car's) and
             # with retry_margin of clearance in the tunnels and the exact check
-            dense = cfg.retry_planner
-            res2 = plan(task, cfg.planning_vehicle(vehicle), dense, stage="full")
+            res2 = self._dense_retry(task, res)
             if res2.success:
                 best2 = self._commit(res2.trajectory, t, res2.tunnels, "plan (dense)", state)
                 if best2 is None:
@@ -700,6 +699,44 @@ class _Tracker:
                     return
         if best is not None:  # nothing better: track it and say so
             self._adopt(best)
+
+    def _dense_retry(self, task: Scenario, res: PlanResult) -> PlanResult:
+        """The plan again with :attr:`ExpertConfig.retry_planner`'s optimiser (twice the
+        elements, ``retry_margin`` of clearance) from the first plan's own coarse stage (the
+        hybrid A* search is deterministic: the same task gives the same Traj_P, so it is not run
+        again), within what is left of the planner's time budget. Returns a PlanResult whose
+        times add up both calls."""
+        cfg = self.config
+        dense = cfg.retry_planner
+        if res.coarse is None:
+            return plan(task, cfg.planning_vehicle(self.base.vehicle), dense, stage="full")
+        t0 = time.perf_counter()
+        left = max(1e-3, dense.time_budget - float(res.times.get("total", 0.0)))
+        # in the planner's own local frame (start at the origin), as plan() does
+        local = task.to_local()
+        dx, dy = task.start.x, task.start.y
+        out = optimise(
+            local,
+            res.coarse.shifted(-dx, -dy),
+            vehicle=cfg.planning_vehicle(self.base.vehicle),
+            config=dense.optimiser_config(),
+            deadline=t0 + left,
+        )
+        spent = time.perf_counter() - t0
+        shift = np.array([dx, dy])
+        times = dict(res.times)
+        times["dense_retry"] = spent
+        times["total"] = float(res.times.get("total", 0.0)) + spent
+        return replace(
+            res,
+            status=out.status,
+            trajectory=None if out.trajectory is None else out.trajectory.shifted(dx, dy),
+            tunnels=tuple(Tunnel(t.vertices + shift, t.label, t.offset) for t in out.tunnels),
+            failed_stage=out.failed_stage,
+            message=out.message,
+            times=times,
+            info={**dict(res.info), "dense_retry": True},
+        )
 
     # ---------------------------------------------------------------- plans
     def _commit(self, traj: Trajectory, t0: float, tunnels, source: str, state) -> Reference | None:
