@@ -23,6 +23,7 @@ from tunnelpark_gym.expert import (
     executable_reference,
     linearise,
     lqr_gains,
+    time_scaled,
 )
 
 VEH = VehicleParams()
@@ -328,9 +329,140 @@ def test_config_is_validated():
         ExpertConfig(window_elements=(1,))
     with pytest.raises(ValueError, match="planner"):
         ExpertConfig(planner={"time_budget": 3})
+    with pytest.raises(ValueError, match="slow_factors"):
+        ExpertConfig(slow_factors=(0.8, 1.2))
+    with pytest.raises(ValueError, match="rejoin_candidates"):
+        ExpertConfig(rejoin_candidates=0)
+    with pytest.raises(ValueError, match="certified_tolerance"):
+        ExpertConfig(certified_tolerance=-1e-3)
     with pytest.raises(ValueError):
         PlannerExpert(object())
     cfg = ExpertConfig()
     assert cfg.planning_vehicle(VEH).omega_max == pytest.approx(0.8 * VEH.omega_max)
     assert cfg.retry_planner.optimiser.n_fe == 2 * cfg.optimiser.n_fe
     assert cfg.window_optimiser(2.5).n_fe == 20 and cfg.window_optimiser(5.0).n_fe == 40
+
+
+# ------------------------------------------------------------------ certified (OCP-free) rungs
+def _expert_at(family, seed, steps):
+    env = gym.make("TunnelPark-v0", family=family)
+    expert = PlannerExpert(env)
+    obs, _ = env.reset(seed=seed)
+    for _ in range(steps):
+        action, _ = expert.predict(obs)
+        obs, *_ = env.step(action)
+    expert.predict(obs)
+    return env, expert, expert._trackers[0]
+
+
+def test_time_scaled_plan_keeps_path_and_euler_consistency():
+    """Driving an Euler plan kappa times as fast: same nodes (x, y, theta, phi), times / kappa,
+    v * kappa, a * kappa^2, omega * kappa, and the Euler equations still hold exactly."""
+    from planners.optim.common import euler_defects
+
+    n, dt = 40, 0.15
+    st = np.zeros((n + 1, 5))
+    u = np.zeros((n + 1, 2))
+    u[:n, 0] = 0.5
+    u[:n, 1] = 0.2
+    for k in range(n):
+        x, y, th, v, phi = st[k]
+        st[k + 1] = st[k] + dt * np.array(
+            [
+                v * math.cos(th),
+                v * math.sin(th),
+                v * math.tan(phi) / VEH.wheelbase,
+                u[k, 0],
+                u[k, 1],
+            ]
+        )
+    plan = Trajectory(np.arange(n + 1) * dt, st, u)
+    assert np.abs(euler_defects(plan, VEH.wheelbase)).max() < 1e-12
+    for kappa in (0.8, 0.5):
+        piece, tau0 = time_scaled(plan, 1.0, kappa)
+        k0 = int(1.0 // dt)
+        assert tau0 == pytest.approx(plan.t[k0])
+        assert np.allclose(piece.t, (plan.t[k0:] - plan.t[k0]) / kappa)
+        assert np.allclose(piece.states[:, [0, 1, 2, 4]], st[k0:, [0, 1, 2, 4]])
+        assert np.allclose(piece.v, kappa * st[k0:, 3])
+        assert np.allclose(piece.controls, u[k0:] * [kappa**2, kappa])
+        assert np.abs(euler_defects(piece, VEH.wheelbase)).max() < 1e-12
+    with pytest.raises(ValueError, match="kappa"):
+        time_scaled(plan, 0.0, 0.0)
+
+
+def test_rejoin_retimes_the_plan_to_where_the_car_is():
+    """A car standing on the plan's reference 0.8 s ahead of the clock: the keep rung's loop
+    would chase the clock; the rejoin rung shifts the plan's clock by those 8 control periods
+    (the same reference arrays) and certifies the closed loop from there."""
+    env, expert, tr = _expert_at("parallel", 3, 10)
+    t = float(env.unwrapped.time)
+    ref = tr.ref
+    j = ref.index(t)
+    state = ref.states[j + 8].copy()
+    assert tr.rejoin_steps(state, t)[0] == j + 8
+    rung = tr.replan(state, t, ("rejoin",))
+    assert rung == "rejoin"
+    new = tr.ref
+    assert new.source == "rejoin" and new.index(t) == j + 8
+    assert new.t0 == pytest.approx(ref.t0 - 8 * ref.dt)
+    assert new.states is ref.states and new.gains is ref.gains
+    assert tr.predicted_safe and tr.on_certified(state, t)
+
+
+def test_slow_rung_drives_the_same_path_slower():
+    env, expert, tr = _expert_at("perpendicular", 5, 10)
+    t = float(env.unwrapped.time)
+    old = tr.ref
+    state = env.unwrapped.state
+    rung = tr.replan(state, t, ("slow",))
+    assert rung == "slow"
+    new = tr.ref
+    kappa = expert.config.slow_factors[0]
+    assert new.source == "slow"
+    # the path is the plan's (its nodes from a little before the car on), the speeds scaled
+    tail = old.trajectory.states[-5:, :3]
+    assert np.allclose(new.trajectory.states[-5:, :3], tail)
+    assert np.abs(new.trajectory.v).max() == pytest.approx(
+        kappa * np.abs(old.trajectory.v[old.trajectory.t >= new.trajectory.t[0]]).max(), rel=1e-9
+    )
+    assert new.trajectory.duration > old.trajectory.duration - (t - old.t0)
+
+
+def test_accepted_prediction_is_what_the_env_does():
+    """After a push the expert accepts a closed-loop prediction (a check or a certified rung);
+    the env then reproduces it step for step, so no further check or re-solve is made."""
+    env = gym.make("TunnelPark-v0", family="perpendicular")
+    expert = PlannerExpert(env)
+    obs, _ = env.reset(seed=2)
+    rng = np.random.default_rng(0)
+    after = []
+    accepted_at = first = None
+    for k in range(400):
+        action, _ = expert.predict(obs)
+        tr = expert._trackers[0]
+        if k == 0:
+            first = tr.certified  # the first plan's own prediction
+        if 15 <= k < 19:
+            action = rng.uniform(-0.5, 0.5, 2).astype(np.float32)
+        elif k >= 19 and accepted_at is None and tr.certified is not first:
+            assert expert.info["decision"] in ("check", "replan")
+            accepted_at = k
+        if accepted_at is not None and k > accepted_at:
+            after.append(expert.info["decision"])
+            t0, pred = tr.certified
+            i = int(round((env.unwrapped.time - t0) / env.unwrapped.dt))
+            assert np.allclose(env.unwrapped.state, pred[i], atol=1e-4)
+        obs, _, term, trunc, info = env.step(action)
+        if term or trunc:
+            break
+    assert info["is_success"]
+    assert accepted_at is not None and after and set(after) == {"track"}
+
+
+def test_replan_rungs_are_checked():
+    env, expert, tr = _expert_at("parallel", 3, 3)
+    with pytest.raises(ValueError, match="rungs"):
+        expert.replan(rungs=("teleport",))
+    assert expert.replan(rungs=("keep",)) == "keep"
+    assert expert.rung_counts()["keep"] == 1

@@ -1072,7 +1072,7 @@ class _Tracker:
         cfg = self.config
         ref = self.ref
         dt = ref.dt
-        steps = [ref.index(t)] + self.rejoin_steps(state, t)[:1]
+        steps = [ref.index(t)] + self.rejoin_steps(state, t)[:2]
         tau_lo = max(0.0, min(steps) * dt - 1.0)
         for kappa in cfg.slow_factors:
             piece, tau0 = time_scaled(ref.trajectory, tau_lo, kappa)
