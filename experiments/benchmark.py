@@ -14,7 +14,8 @@ are not charged to a case.
 
 ``--stage full`` adds, per case: the tunnel form used, the TPCAP cost, per-solve OCP times
 (``ocp_first``: the first solve; ``ocp_median``: the median over the case's solves at the
-configured N_fe; ``ocp_max``: the slowest solve of any size) and iterations, the number of
+configured N_fe; ``ocp_median_cpu``: the same in CPU time, less sensitive to other load on a
+shared machine; ``ocp_max``: the slowest solve of any size) and iterations, the number of
 solves, the number of discs, t_f before refinement; ``--form`` picks the tunnel form
 ("paper": the paper's pure two-disc form without refinement, which cannot fit some TPCAP
 slots). ``--compare full-ocp`` also solves the full collision-avoidance OCP from the same
@@ -83,6 +84,7 @@ STAGE_COLUMNS: dict[str, tuple[str, ...]] = {
         "n_solves",
         "ocp_first",
         "ocp_median",
+        "ocp_median_cpu",
         "ocp_max",
         "iters_first",
         "iters_median",
@@ -205,18 +207,25 @@ def _solve_columns(info: dict, n_fe: int) -> tuple[dict, dict]:
     times = list(info.get("solve_times") or ())
     iters = list(info.get("solve_iterations") or ())
     sizes = list(info.get("solve_n_fe") or ())
+    cpus = list(info.get("solve_cpu_times") or ())
     base = [i for i, n in enumerate(sizes) if n == n_fe]
     bt = [times[i] for i in base]
+    bc = [cpus[i] for i in base if i < len(cpus) and math.isfinite(cpus[i])]
     bi = [iters[i] for i in base if iters[i] >= 0]
     vals = {
         "n_solves": len(times),
         "ocp_first": times[0] if times else None,
         "ocp_median": float(np.median(bt)) if bt else None,
+        "ocp_median_cpu": float(np.median(bc)) if bc else None,
         "ocp_max": max(times) if times else None,
         "iters_first": iters[0] if iters else None,
         "iters_median": float(np.median(bi)) if bi else None,
     }
-    return vals, {"solve_times": bt, "solve_iterations": [iters[i] for i in base]}
+    return vals, {
+        "solve_times": bt,
+        "solve_iterations": [iters[i] for i in base],
+        "solve_cpu_times": bc,
+    }
 
 
 def run_case(file: str, folder: str, settings: BenchSettings | None = None) -> CaseRow:
@@ -422,8 +431,8 @@ def _full_sections(rows, groups, settings: BenchSettings) -> list[str]:
         f"## OCP solves (N_fe = {n_fe}; every solve: first, repairs, recoveries, refinement)",
         "",
         "| folder | solves | median per-solve [ms] | p90 [ms] | max [ms] | median first solve [ms] "
-        "| median iterations | median ms/iteration | cases compiled |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| median iterations | median ms/iteration | median CPU per-solve [ms] | cases compiled |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
 
     def solves(label, rs):
@@ -439,12 +448,13 @@ def _full_sections(rows, groups, settings: BenchSettings) -> list[str]:
             if b > 0
         ]
         med, p90, mx = _stats(t)
+        cpu = [x for r in rs for x in r.extra.get("solve_cpu_times", ())]
         comp = sum(1 for r in rs if r.values.get("compiled") is True)
         mi = f"{np.median(it):.0f}" if it else ""
         mpi = f"{1e3 * np.median(per_it):.3f}" if per_it else ""
         return (
             f"| {label} | {len(t)} | {_ms(med)} | {_ms(p90)} | {_ms(mx)} | "
-            f"{_ms(_stats(first)[0])} | {mi} | {mpi} | {comp}/{len(rs)} |"
+            f"{_ms(_stats(first)[0])} | {mi} | {mpi} | {_ms(_stats(cpu)[0])} | {comp}/{len(rs)} |"
         )
 
     for name, rs in groups.items():

@@ -755,8 +755,8 @@ def optimise(
 
     ``info`` holds: ``form`` (discs/mixed/footprint actually used), ``n_discs``,
     ``n_footprint_nodes``, ``solver``, ``solver_status``, ``iterations`` (final solve),
-    ``iterations_total``, ``ocp_time_first`` (s, the first solve), ``solve_times`` (s),
-    ``solve_iterations`` and ``solve_n_fe`` (one entry per OCP solve in call order: first
+    ``iterations_total``, ``ocp_time_first`` (s, the first solve), ``solve_times`` (s, wall),
+    ``solve_cpu_times`` (s, CPU), ``solve_iterations`` and ``solve_n_fe`` (one entry per OCP solve in call order: first
     attempt, repairs, recoveries, refinement), ``n_solves``, ``compiled`` (whether the final
     solve ran compiled NLP functions), ``tf``, ``tf_before_refine``,
     ``refine_iterations``, ``tf_history``, ``recoveries``, ``attempts`` (each tried variant and
@@ -779,7 +779,7 @@ def optimise(
     iters_total = 0
     ocp_first = None
     build_total = 0.0
-    solve_log: list[tuple[float, int, int]] = []  # (solve time, iterations, N_fe) of each solve
+    solve_log: list[tuple[float, int, int, float]] = []  # (wall s, iterations, N_fe, CPU s)
 
     def log(c: _Candidate) -> None:
         nonlocal iters_total, ocp_first, build_total
@@ -790,7 +790,14 @@ def optimise(
                 continue
             iters_total += max(sol.iterations, 0)
             build_total += sol.build_time
-            solve_log.append((sol.solve_time, sol.iterations, c.attempt.n_fe))
+            solve_log.append(
+                (
+                    sol.solve_time,
+                    sol.iterations,
+                    c.attempt.n_fe,
+                    sol.extra.get("cpu_time", math.nan),
+                )
+            )
             if ocp_first is None:
                 ocp_first = sol.solve_time
         if c.solution is not None:
@@ -955,9 +962,10 @@ def _outcome(
         "ocp_time_first": ocp_first,
         "attempts": attempts_log,
         "recoveries": max(0, n_first - 1),
-        "solve_times": [float(t) for t, _, _ in solve_log or ()],
-        "solve_iterations": [int(i) for _, i, _ in solve_log or ()],
-        "solve_n_fe": [int(n) for _, _, n in solve_log or ()],
+        "solve_times": [float(e[0]) for e in solve_log or ()],
+        "solve_iterations": [int(e[1]) for e in solve_log or ()],
+        "solve_n_fe": [int(e[2]) for e in solve_log or ()],
+        "solve_cpu_times": [float(e[3]) for e in solve_log or ()],
         "n_solves": len(solve_log or ()),
         "compiled": None if c.solution is None else c.solution.extra.get("compiled"),
     }

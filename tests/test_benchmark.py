@@ -99,6 +99,7 @@ def test_full_stage_csv_has_every_column_and_consistent_figures(full_run, case_d
         n = int(r["n_solves"])
         first, med, mx = _f(r["ocp_first"]), _f(r["ocp_median"]), _f(r["ocp_max"])
         assert n >= 1 and 0 < first <= mx and 0 < med <= mx
+        assert 0 < _f(r["ocp_median_cpu"]) < 10 * mx
         # the solves are part of the OCP stage time, which is part of the whole plan
         assert first <= _f(r["t_ocp"]) <= _f(r["t_total"])
         assert int(r["iters_first"]) >= 1 and int(r["iterations_total"]) >= int(r["iters_first"])
@@ -175,7 +176,11 @@ def _row(folder, case, times, iters, ok=True, **vals):
         case,
         f"{case}.csv",
         base,
-        extra={"solve_times": list(times), "solve_iterations": list(iters)},
+        extra={
+            "solve_times": list(times),
+            "solve_iterations": list(iters),
+            "solve_cpu_times": [t / 2 for t in times],
+        },
     )
 
 
@@ -187,9 +192,9 @@ def test_summary_statistics_are_computed_over_every_solve():
     ]
     text = summarise(rows, BenchSettings(stage="full"))
     # folder A: solves 10, 30, 20 ms: median 20, max 30; first solves 10, 20: median 15
-    # ms/iteration is 1.0 in every solve
-    assert "| A | 3 | 20.0 | 28.0 | 30.0 | 15.0 | 20 | 1.000 | 2/2 |" in text
-    assert "| B | 3 | 6.0 | 7.6 | 8.0 | 4.0 | 6 | 1.000 | 1/1 |" in text
+    # ms/iteration is 1.0 in every solve; the CPU times (half the wall times) 5 15 10 ms
+    assert "| A | 3 | 20.0 | 28.0 | 30.0 | 15.0 | 20 | 1.000 | 10.0 | 2/2 |" in text
+    assert "| B | 3 | 6.0 | 7.6 | 8.0 | 4.0 | 6 | 1.000 | 3.0 | 1/1 |" in text
     # all six solves: 4 6 8 10 20 30 -> median 9
     assert "| **all** | 6 | 9.0 |" in text
     # whole plan over the three cases: median 1.5, max 2.5

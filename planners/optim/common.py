@@ -164,7 +164,9 @@ class OcpSolution:
     non-finite numbers) or TIMEOUT (past ``time_limit``). ``trajectory`` is the solver's last
     iterate when it is finite (even on failure, for diagnosis) or None.
     ``solve_time`` is the wall time of the solver call (s); ``build_time`` the time spent
-    building the solver for this call (0 when a cached one was reused).
+    building the solver for this call (0 when a cached one was reused); ``extra["cpu_time"]``
+    the CPU time of this process during the solver call (s; on a shared machine less
+    sensitive to other load than the wall time).
     """
 
     status: PlanStatus
@@ -603,9 +605,10 @@ class StageProblem:
             solver = self.solver
             self._deadline.deadline = None if limit is None else time.perf_counter() + limit
             self._deadline.fired = False
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             res = solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
             solve_time = time.perf_counter() - t0
+            cpu_time = time.process_time() - c0
             stats = solver.stats()
         except Exception as exc:  # CasADi raises RuntimeError for evaluation errors
             return OcpSolution(
@@ -640,7 +643,9 @@ class StageProblem:
             status = PlanStatus.TIMEOUT
         else:
             status = PlanStatus.OCP_FAILED
-        extra = {"aux": self._aux(wsol)} if self.n_aux or self.n_aux_last else {}
+        extra: dict[str, Any] = {"cpu_time": cpu_time}
+        if self.n_aux or self.n_aux_last:
+            extra["aux"] = self._aux(wsol)
         return OcpSolution(
             status,
             traj,

@@ -462,6 +462,7 @@ def solve_tunnel_ocp(
             full = linear_rows(constraints, None, prune=False)
             again = _solve_rows(guess, bnd, full, vehicle, weights, settings, limit)
             extra = dict(again.extra, unpruned_resolve=True)
+            extra["cpu_time"] = sol.extra.get("cpu_time", 0.0) + again.extra.get("cpu_time", 0.0)
             return replace(
                 again,
                 solve_time=sol.solve_time + again.solve_time,
