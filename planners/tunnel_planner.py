@@ -338,13 +338,15 @@ class _Clock:
 
     fatrop cannot be stopped from CasADi (no time limit, no iteration callback), so an OCP solve
     is only started when even ``max_iter`` iterations would end before the deadline, at the
-    speed measured so far in this call (``rate``: seconds per iteration and finite element,
-    from a conservative prior until the first solve has been timed).
+    speed measured so far in this call (``rate``: seconds per iteration, finite element and
+    stage width — 6 states, 2 controls and the stage's path rows, so that a solve with the
+    repair's midpoint rows does not make a plain one look slower — from a conservative prior
+    until the first solve has been timed).
     """
 
     deadline: float | None
     times: dict = field(default_factory=lambda: {"tunnel": 0.0, "ocp": 0.0, "verify": 0.0})
-    rate: float = 2e-5
+    rate: float = 1.25e-6
     timed: bool = False
 
     def left(self) -> float:
@@ -353,13 +355,18 @@ class _Clock:
     def add(self, key: str, dt: float) -> None:
         self.times[key] = self.times.get(key, 0.0) + dt
 
-    def worst_solve(self, n_fe: int, max_iter: int) -> float:
-        return 1.5 * self.rate * n_fe * max_iter
+    @staticmethod
+    def width(rows: int) -> int:
+        return 8 + int(rows)
+
+    def worst_solve(self, n_fe: int, max_iter: int, rows: int = 8) -> float:
+        return 1.5 * self.rate * n_fe * self.width(rows) * max_iter
 
     def learn(self, sol: OcpSolution | None, n_fe: int) -> None:
         if sol is None or sol.iterations <= 0 or sol.solve_time <= 0:
             return
-        r = sol.solve_time / (sol.iterations * n_fe)
+        rows = int(sol.extra.get("n_rows", 8)) + int(sol.extra.get("n_mid_rows", 0))
+        r = sol.solve_time / (sol.iterations * n_fe * self.width(rows))
         self.rate = r if not self.timed else max(r, 0.5 * (self.rate + r))
         self.timed = True
 
@@ -461,7 +468,8 @@ def _try(
 
     if clock.left() <= 0 or (
         settings.name == "fatrop"
-        and clock.left() < clock.worst_solve(attempt.n_fe, settings.max_iter)
+        and clock.left()
+        < clock.worst_solve(attempt.n_fe, settings.max_iter, 16 if attempt.consecutive else 8)
     ):
         return timed_out("tunnel")
     kw = dict(
@@ -504,7 +512,7 @@ def _try(
         for k in bad:
             grown[max(0, k - 1) : k + 2] = True
         if np.array_equal(grown, mask) or clock.left() < clock.worst_solve(
-            attempt.n_fe, settings.max_iter
+            attempt.n_fe, settings.max_iter, rows=24 if not attempt.consecutive else 32
         ):
             break
         mask = grown
