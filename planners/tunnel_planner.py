@@ -77,6 +77,8 @@ __all__ = [
     "FORM_CHOICES",
     "RECOVERY_STEPS",
     "TUNNEL_SOLVER",
+    "attempt_max_iter",
+    "attempt_settings",
 ]
 
 FORM_CHOICES = ("mixed", "discs", "footprint")
@@ -86,7 +88,8 @@ FORM_CHOICES = ("mixed", "discs", "footprint")
 # same solves converged and verified. At most 100 iterations: converged first solves took
 # 16-60 on the TPCAP cases; the solves that fail run into fatrop's restoration phase, which
 # counts against max_iter and had taken up to 1.8 s with 500 (fatrop cannot be stopped by
-# the clock, so max_iter is what bounds a solve in time).
+# the clock, so max_iter is what bounds a solve in time). Denser attempts get more
+# (attempt_max_iter).
 TUNNEL_SOLVER = SolverSettings(max_iter=100, tol=1e-4, mu_init=1e-2, constr_viol_tol=1e-6)
 RECOVERY_STEPS = ("consecutive", "margin", "denser", "footprint", "more_discs")
 
@@ -362,11 +365,17 @@ class _Clock:
     def worst_solve(self, n_fe: int, max_iter: int, rows: int = 8) -> float:
         return 1.5 * self.rate * n_fe * self.width(rows) * max_iter
 
-    def learn(self, sol: OcpSolution | None, n_fe: int) -> None:
+    def learn(self, sol: OcpSolution | None, n_fe: int, max_iter: int | None = None) -> None:
+        """Update ``rate`` from a timed solve. A solve that did not converge may have spent
+        iterations in fatrop's restoration phase, which its iteration count leaves out but
+        ``max_iter`` bounds: it is counted as ``max_iter`` iterations."""
         if sol is None or sol.iterations <= 0 or sol.solve_time <= 0:
             return
+        iters = sol.iterations
+        if not sol.success and max_iter is not None:
+            iters = max(iters, int(max_iter))
         rows = int(sol.extra.get("n_rows", 8)) + int(sol.extra.get("n_mid_rows", 0))
-        r = sol.solve_time / (sol.iterations * n_fe * self.width(rows))
+        r = sol.solve_time / (iters * n_fe * self.width(rows))
         self.rate = r if not self.timed else max(r, 0.5 * (self.rate + r))
         self.timed = True
 
@@ -383,6 +392,25 @@ class _Candidate:
     attempt: _Attempt
     solves: tuple = ()  # every OcpSolution computed for this candidate (repairs included)
     repaired: int = 0  # elements given the midpoint constraint
+
+
+def attempt_max_iter(max_iter: int, n_fe: int, base_n_fe: int) -> int:
+    """The iteration limit of a solve on ``n_fe`` elements when ``max_iter`` is that of
+    ``base_n_fe``: scaled by ``sqrt(n_fe / base_n_fe)`` for denser grids (a "denser" recovery
+    needs more iterations: on TPCAP Case7 with the tpcap preset, 126 at N_fe = 240), never
+    below ``max_iter``."""
+    if n_fe <= base_n_fe:
+        return int(max_iter)
+    return int(math.ceil(max_iter * math.sqrt(n_fe / base_n_fe)))
+
+
+def attempt_settings(config: OptimiserConfig, n_fe: int, solver: str | None = None):
+    """The solver settings of an attempt on ``n_fe`` elements with NLP solver ``solver``
+    (default ``config.solver.name``): the configured ones with :func:`attempt_max_iter`."""
+    s = config.solver
+    name = s.name if solver is None else solver
+    mi = attempt_max_iter(s.max_iter, n_fe, config.n_fe)
+    return s if (name == s.name and mi == s.max_iter) else replace(s, name=name, max_iter=mi)
 
 
 def solve_on_tunnels(
@@ -452,11 +480,9 @@ def _try(
 ) -> _Candidate:
     """Tunnels around ``reference``, the OCP from ``guess``, the exact check, and the local
     repair of between-node collisions (``config.repair_rounds``)."""
-    settings = (
-        config.solver
-        if attempt.solver == config.solver.name
-        else replace(config.solver, name=attempt.solver)
-    )
+    settings = attempt_settings(config, attempt.n_fe, attempt.solver)
+    if settings != config.solver:
+        config = config.with_(solver=settings)
 
     def timed_out(what: str) -> _Candidate:
         return _Candidate(PlanStatus.TIMEOUT, what, None, None, None, None, "deadline", attempt)
@@ -486,7 +512,7 @@ def _try(
     )
     clock.add("tunnel", t_tun)
     clock.add("ocp", t_ocp)
-    clock.learn(sol, attempt.n_fe)
+    clock.learn(sol, attempt.n_fe, settings.max_iter)
     if sol is None:
         bad = np.nonzero(~ts.core_ok)[0]
         msg = (
@@ -529,7 +555,7 @@ def _try(
             **kw,
         )
         clock.add("ocp", t2)
-        clock.learn(sol2, attempt.n_fe)
+        clock.learn(sol2, attempt.n_fe, settings.max_iter)
         solves.append(sol2)
         if sol2 is None or not sol2.success:
             break  # keep the unsafe candidate: the ladder decides what comes next
@@ -684,7 +710,7 @@ def prepare_solvers(
     for d in range(max_denser + 1):
         n = config.n_fe * 2**d
         for name in names:
-            settings = replace(config.solver, name=name)
+            settings = attempt_settings(config, n, name)
             probs = [tunnel_problem(n, s, settings)[0] for s in sorted(n_slot)]
             if d < 2:
                 probs.append(row_problem(n, 8, settings, ends_free=True, n_mid=16)[0])

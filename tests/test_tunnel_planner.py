@@ -377,3 +377,17 @@ def test_every_tpcap_case_that_has_a_coarse_path_is_planned_and_verified(tpcap_f
             assert verify_trajectory(res.trajectory, ObstacleMap(scenario), vehicle).ok, f.stem
         else:
             assert res.trajectory is None, f.stem
+
+
+def test_denser_attempts_get_more_iterations():
+    from planners.tunnel_planner import attempt_max_iter, attempt_settings
+
+    assert attempt_max_iter(100, 60, 60) == 100
+    assert attempt_max_iter(100, 30, 60) == 100  # never below the configured limit
+    assert attempt_max_iter(100, 240, 60) == 200  # sqrt(4) = 2
+    assert attempt_max_iter(100, 120, 60) == math.ceil(100 * math.sqrt(2))
+    cfg = OptimiserConfig()
+    assert attempt_settings(cfg, cfg.n_fe) is cfg.solver
+    dense = attempt_settings(cfg, 4 * cfg.n_fe, "ipopt")
+    assert (dense.name, dense.max_iter) == ("ipopt", 2 * cfg.solver.max_iter)
+    assert dense.tol == cfg.solver.tol
