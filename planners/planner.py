@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import importlib.util
 import math
+import sys
 import time
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -79,8 +80,10 @@ class PlannerConfig:
         ):
             raise ValueError(f"PlannerConfig.n_fe must be an integer >= 2, got {self.n_fe!r}")
         if self.optimiser is not None:
-            # checked by duck typing: importing tunnel_planner here would import casadi
-            if type(self.optimiser).__name__ != "OptimiserConfig":
+            # an OptimiserConfig exists only once its module is imported: look it up there
+            # (importing it here would import casadi)
+            mod = sys.modules.get("planners.tunnel_planner")
+            if mod is None or not isinstance(self.optimiser, mod.OptimiserConfig):
                 raise ValueError(
                     "PlannerConfig.optimiser must be a planners.tunnel_planner.OptimiserConfig "
                     f"or None, got {type(self.optimiser).__name__}"
