@@ -1082,6 +1082,9 @@ class Collector:
                 p.since = time.perf_counter()
                 p.conn.send((p.task, payloads[p.task]))
 
+        for p in self._procs:  # workers kept from an earlier run are ready and idle
+            if p.ready and p.task is None:
+                assign(p)
         while pending > 0:
             if not self._procs:
                 for i in todo:

@@ -554,6 +554,28 @@ def test_a_hung_episode_is_killed_and_reported_while_the_others_go_on():
         np.testing.assert_array_equal(again[0].observations, recs[0].observations)
 
 
+def test_a_pool_kept_between_runs_serves_the_next_run():
+    """Workers left idle by one run (all of them ready, none replaced) take the next run's
+    episodes: DAgger calls ``run`` once per round on the same collector."""
+    import threading
+
+    tasks = [(L.DATA_SEED_BASE + k, L.RolloutSettings("parallel")) for k in range(3)]
+    with L.Collector(2, SHORT, stub_factory, task_timeout=60.0) as col:
+        first = col.run(tasks, None, progress=False)
+        box: dict[str, list] = {}
+        th = threading.Thread(target=lambda: box.update(r=col.run(tasks, None, progress=False)))
+        th.daemon = True
+        th.start()
+        th.join(timeout=60.0)
+        assert not th.is_alive(), "the second run never got its episodes done"
+        second = box["r"]
+    assert [r.seed for r in second] == [t[0] for t in tasks]
+    for a, b in zip(first, second, strict=True):
+        assert not b.error and b.steps > 0
+        np.testing.assert_array_equal(a.observations, b.observations)
+        np.testing.assert_allclose(b.labels, np.clip(stub_action(b.observations), -1, 1), atol=1e-6)
+
+
 def test_mirrored_observations_are_those_of_the_mirrored_world():
     from dataclasses import replace
 
