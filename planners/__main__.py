@@ -46,7 +46,9 @@ def build_parser() -> argparse.ArgumentParser:
         default="paper",
         help="vehicle limits: Table I of the paper or the TPCAP competition's (default paper)",
     )
-    p.add_argument("--stage", choices=STAGES, default="full", help="how far to plan (default: full)")
+    p.add_argument(
+        "--stage", choices=STAGES, default="full", help="how far to plan (default: full)"
+    )
     p.add_argument(
         "--out", type=Path, help="write the trajectory here (CSV t,x,y,theta,v,phi,a,omega)"
     )
