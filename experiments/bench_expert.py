@@ -8,8 +8,11 @@ Each episode: the expert drives; at step ``--push-at`` a "learner" takes over fo
 drawn from ``np.random.default_rng(seed)``), as DAgger's rollouts do; then the expert answers
 from wherever the car is. Printed per family: the decision times (ms) of tracking decisions,
 of checks (closed-loop predictions from a deviated state) and of re-solves (median / p95 /
-max), which re-solve rung answered, and how often the expert still parked (among episodes
-whose first plan succeeded and whose push itself did not end the episode).
+max; re-solves also split by whether the car was moving, faster than 0.05 m/s, or standing),
+of both together (every decision from an off-plan state), which re-solve rung answered
+(and the share answered by the certified rungs keep / rejoin / slow, without an OCP), the
+median time of each rung's attempts by outcome, and how often the expert still parked (among
+episodes whose first plan succeeded and whose push itself did not end the episode).
 """
 
 from __future__ import annotations
@@ -53,14 +56,16 @@ def push_episode(state, payload) -> dict:
     obs, info = env.reset(seed=seed)
     kinds, times, rungs, errs, why = [], [], [], [], []
     outcome, pushed_end = "timeout", False
+    speeds = []
     for k in range(600):
+        speeds.append(abs(float(env.unwrapped.state[3])))
         action, _ = expert.predict(obs)
         ei = expert.info
         kinds.append(ei["decision"])
         times.append(ei["decision_time"])
         if ei["decision"] == "replan":
             rungs.append(ei["rung"] or "failed")
-            why.extend(f"{r}: {w}" for r, w, _ in expert._trackers[0].attempts)
+            why.extend((r, w, dt) for r, w, dt in expert.attempts())
         if ei["expert_failed"]:
             outcome = "expert_failure"
             break
@@ -83,6 +88,7 @@ def push_episode(state, payload) -> dict:
         "ended_in_push": pushed_end,
         "kinds": kinds,
         "times": times,
+        "speeds": speeds[: len(kinds)],
         "rungs": rungs,
         "attempts": why,
         "tracking_error": float(np.nanmean(errs)) if errs else float("nan"),
@@ -99,6 +105,19 @@ def _stats(values: Sequence[float]) -> dict:
         "p95_ms": float(np.percentile(arr, 95)),
         "max_ms": float(arr.max()),
     }
+
+
+def _attempt_ms(attempts) -> dict:
+    """Median wall time (ms) of each (rung, outcome) of the re-solve attempts."""
+    by: dict[str, list[float]] = {}
+    for rung, what, dt in attempts:
+        by.setdefault(f"{rung}: {what}", []).append(dt)
+    return {k: round(float(np.median(v)) * 1e3, 1) for k, v in sorted(by.items())}
+
+
+def _share(rungs: Sequence[str], which: Sequence[str]) -> float:
+    """The fraction of re-solve decisions answered by one of ``which`` (NaN if none)."""
+    return sum(r in which for r in rungs) / len(rungs) if rungs else float("nan")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -130,8 +149,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         rs = [r for r in res if not isinstance(r, TaskError) and r["family"] == fam]
         by_kind: dict[str, list[float]] = {}
         for r in rs:
-            for k, t in zip(r["kinds"], r["times"], strict=True):
+            for k, t, v in zip(r["kinds"], r["times"], r["speeds"], strict=True):
                 by_kind.setdefault(k, []).append(t)
+                if k == "replan":
+                    by_kind.setdefault(
+                        "replan_moving" if v > 0.05 else "replan_at_rest", []
+                    ).append(t)
         eligible = [r for r in rs if r["outcome"] != "expert_failure" and not r["ended_in_push"]]
         row = {
             "family": fam,
@@ -140,9 +163,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             "track": _stats(by_kind.get("track", [])),
             "check": _stats(by_kind.get("check", [])),
             "replan": _stats(by_kind.get("replan", [])),
+            "replan_moving": _stats(by_kind.get("replan_moving", [])),
+            "replan_at_rest": _stats(by_kind.get("replan_at_rest", [])),
             "plan": _stats(by_kind.get("plan", [])),
             "rungs": dict(Counter(x for r in rs for x in r["rungs"])),
-            "attempts": dict(Counter(x for r in rs for x in r["attempts"])),
+            "attempts": dict(Counter(f"{a[0]}: {a[1]}" for r in rs for a in r["attempts"])),
+            "attempt_ms": _attempt_ms([a for r in rs for a in r["attempts"]]),
+            "certified_share": _share(
+                [x for r in rs for x in r["rungs"]], ("keep", "rejoin", "slow")
+            ),
+            "off_plan": _stats(by_kind.get("check", []) + by_kind.get("replan", [])),
             "recovered": sum(r["outcome"] == "success" for r in eligible),
             "eligible": len(eligible),
             "ended_in_push": sum(r["ended_in_push"] for r in rs),
@@ -161,7 +191,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
             print(
                 f"{fam}: track {fmt(row['track'])}; check {fmt(row['check'])}; "
-                f"re-solve {fmt(row['replan'])}; rungs {row['rungs']}; attempts {row['attempts']}; parked after the push "
+                f"re-solve {fmt(row['replan'])} (moving {fmt(row['replan_moving'])}, "
+                f"standing {fmt(row['replan_at_rest'])}); off-plan (check or re-solve) {fmt(row['off_plan'])}; "
+                f"rungs {row['rungs']} ({row['certified_share']:.0%} without an OCP); "
+                f"attempts (median ms) {row['attempt_ms']}; parked after the push "
                 f"{row['recovered']}/{row['eligible']} (push itself ended {row['ended_in_push']})"
             )
     return 0

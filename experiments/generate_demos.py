@@ -120,8 +120,11 @@ def episode_buffer(res: EpisodeResult, episode_id: int):
 
 class DemoReport(dict):
     """What a generation did (a dict, written as ``report.json``): ``requested``, ``kept``,
-    ``rejected`` (by reason), ``rejected_seeds`` ({seed: reason}), ``seconds``,
-    ``episodes_per_minute``, ``mean_tracking_error`` (m), ``dataset`` (its folder)."""
+    ``rejected`` (by reason), ``rejected_seeds`` ({seed: reason}), ``seconds`` and
+    ``episodes_per_minute`` (the episodes themselves: wall time from the first task handed out
+    to the last result), ``seconds_total`` and ``episodes_per_minute_total`` (the whole call:
+    solver preparation, worker start-up, episodes and writing the dataset),
+    ``mean_tracking_error`` (m), ``dataset`` (its folder)."""
 
 
 def _reason(res: EpisodeResult) -> str:
@@ -182,6 +185,7 @@ def generate(
     if out.exists() and not overwrite:
         raise ValueError(f"output folder {str(out)!r} exists; pass --overwrite to replace it")
     seeds = list(range(int(seed), int(seed) + episodes))
+    t_call = time.perf_counter()
     if workers > 1 and ray is None:
         from tunnelpark_gym.expert import PlannerExpert
 
@@ -278,6 +282,9 @@ def generate(
     finally:
         shutil.rmtree(staging, ignore_errors=True)
         env.close()
+    total = time.perf_counter() - t_call
+    report["seconds_total"] = total
+    report["episodes_per_minute_total"] = 60.0 * len(seeds) / total if total > 0 else None
     (out / "report.json").write_text(json.dumps(report, indent=2) + "\n")
     return report
 
@@ -346,7 +353,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"({report['steps']} steps); rejected {report['rejected'] or 'none'}; "
         f"plan success {report['plan_success']:.1%}, closed-loop success among planned "
         f"{report['success_among_planned']:.1%}; {report['seconds']:.1f} s, "
-        f"{report['episodes_per_minute']:.1f} episodes/min with {args.workers} worker(s); "
+        f"{report['episodes_per_minute']:.1f} episodes/min with {args.workers} worker(s) "
+        f"({report['seconds_total']:.1f} s, {report['episodes_per_minute_total']:.1f} "
+        "episodes/min with start-up and writing); "
         f"wrote {args.out}"
     )
     for seed, msg in list(report["errors"].items())[:5]:

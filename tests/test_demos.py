@@ -33,7 +33,11 @@ def dataset(tmp_path_factory):
 def test_dataset_round_trips_through_minari(dataset):
     out, report = dataset
     assert report["requested"] == 2 and report["kept"] == 2 and report["rejected"] == {}
-    assert json.loads((out / "report.json").read_text())["kept"] == 2
+    written = json.loads((out / "report.json").read_text())
+    assert written["kept"] == 2
+    # the whole call (preparation and writing included) takes longer than its episodes
+    assert written["seconds_total"] >= written["seconds"] > 0
+    assert written["episodes_per_minute_total"] == pytest.approx(120.0 / written["seconds_total"])
     ds = load_demos(out)
     assert ds.total_episodes == 2 and ds.total_steps == report["steps"]
     env = ds.recover_environment()

@@ -704,14 +704,13 @@ class _Tracker:
         """The plan again with :attr:`ExpertConfig.retry_planner`'s optimiser (twice the
         elements, ``retry_margin`` of clearance) from the first plan's own coarse stage (the
         hybrid A* search is deterministic: the same task gives the same Traj_P, so it is not run
-        again), within what is left of the planner's time budget. Returns a PlanResult whose
-        times add up both calls."""
+        again), with the planner's whole time budget of its own (as a second plan() call would
+        have). Returns a PlanResult whose times add up both calls."""
         cfg = self.config
         dense = cfg.retry_planner
         if res.coarse is None:
             return plan(task, cfg.planning_vehicle(self.base.vehicle), dense, stage="full")
         t0 = time.perf_counter()
-        left = max(1e-3, dense.time_budget - float(res.times.get("total", 0.0)))
         # in the planner's own local frame (start at the origin), as plan() does
         local = task.to_local()
         dx, dy = task.start.x, task.start.y
@@ -720,7 +719,7 @@ class _Tracker:
             res.coarse.shifted(-dx, -dy),
             vehicle=cfg.planning_vehicle(self.base.vehicle),
             config=dense.optimiser_config(),
-            deadline=t0 + left,
+            deadline=t0 + dense.time_budget,
         )
         spent = time.perf_counter() - t0
         shift = np.array([dx, dy])
@@ -1263,6 +1262,11 @@ class PlannerExpert:
     def rung_counts(self, index: int = 0) -> dict[str, int]:
         """How often each re-solve rung succeeded this episode."""
         return dict(self._trackers[index].rung_counts)
+
+    def attempts(self, index: int = 0) -> list[tuple[str, str, float]]:
+        """The rungs the last re-solve of env ``index`` tried: (rung, "ok" or why it failed,
+        wall time in s), in order."""
+        return list(self._trackers[index].attempts)
 
 
 def _envs_of(env) -> list:
