@@ -121,7 +121,9 @@ class OptimiserConfig:
     steps, stopping when t_f improves by less than ``refine_tol`` (relative); no refinement
     solve starts once the refinement has run ``refine_time`` seconds (None: no such limit;
     measured on the public cases its median is 0.3 s and the 1 s limit binds on a handful
-    of cases, whose t_f it leaves at the best verified so far).
+    of cases, whose t_f it leaves at the best verified so far). ``refine_mu_init``: the
+    initial barrier parameter of the "regrow" solves, whose guess is an optimum already (None:
+    the solver's own; measured: 12 instead of 14 iterations, the same t_f).
     ``repair_rounds``: when the exact check finds the car cutting across an obstacle between
     two nodes, the elements around each collision get the midpoint constraint (the pose
     halfway through the element in the boxes of both its nodes; see
@@ -144,6 +146,7 @@ class OptimiserConfig:
     refine_tol: float = 0.01
     refine_modes: tuple[str, ...] = ("retime", "regrow")
     refine_time: float | None = 1.0
+    refine_mu_init: float | None = 1e-3
     steering_dwells: bool = True
     time_budget: float | None = 10.0
     repair_rounds: int = 3
@@ -164,6 +167,12 @@ class OptimiserConfig:
         if self.fallback_solver is not None and self.fallback_solver not in SOLVERS:
             raise ValueError(
                 f"OptimiserConfig.fallback_solver must be one of {SOLVERS} or None, got {self.fallback_solver!r}"
+            )
+        if self.refine_mu_init is not None and not (
+            isinstance(self.refine_mu_init, (int, float)) and self.refine_mu_init > 0
+        ):
+            raise ValueError(
+                f"OptimiserConfig.refine_mu_init must be positive or None, got {self.refine_mu_init!r}"
             )
         if self.refine_time is not None and not (
             isinstance(self.refine_time, (int, float)) and self.refine_time > 0
@@ -714,6 +723,10 @@ def prepare_solvers(
             probs = [tunnel_problem(n, s, settings)[0] for s in sorted(n_slot)]
             if d < 2:
                 probs.append(row_problem(n, 8, settings, ends_free=True, n_mid=16)[0])
+            if d < 2 and config.refine and config.refine_mu_init is not None:
+                warm = attempt_settings(_refine_config(config, "regrow"), n, name)
+                probs.append(tunnel_problem(n, 2, warm)[0])
+                probs.append(row_problem(n, 8, warm, ends_free=True, n_mid=16)[0])
             if compile:
                 for prob in probs:
                     prob.use_compiled(compile=True)
@@ -932,7 +945,16 @@ def optimise(
                     ref = steering_aware_retime(ref, vehicle)
                     if at_rest:
                         ref = with_start_dwell(ref, best.attempt.n_fe)
-                c = _try(scenario, ref, ref, vehicle, omap, config, best.attempt, clock)
+                c = _try(
+                    scenario,
+                    ref,
+                    ref,
+                    vehicle,
+                    omap,
+                    _refine_config(config, mode),
+                    best.attempt,
+                    clock,
+                )
                 log(c)
                 n_ref += 1
                 if c.status is PlanStatus.OK and c.trajectory.duration < cur.trajectory.duration:
@@ -964,6 +986,14 @@ def optimise(
         coarse_path,
         solve_log,
     )
+
+
+def _refine_config(config: OptimiserConfig, mode: str) -> OptimiserConfig:
+    """The configuration of a refinement solve: "regrow" starts from an optimum, so its barrier
+    starts at ``refine_mu_init``."""
+    if mode != "regrow" or config.refine_mu_init is None:
+        return config
+    return config.with_(solver=replace(config.solver, mu_init=config.refine_mu_init))
 
 
 def _outcome(

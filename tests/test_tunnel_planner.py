@@ -271,6 +271,8 @@ def test_start_dwell_delays_by_one_element():
         ({"refine_iters": -1}, "refine_iters"),
         ({"refine_modes": ("teleport",)}, "refine_modes"),
         ({"time_budget": 0.0}, "time_budget"),
+        ({"refine_time": 0.0}, "refine_time"),
+        ({"refine_mu_init": -1e-3}, "refine_mu_init"),
     ],
 )
 def test_config_rejects_bad_values(kwargs, field):
