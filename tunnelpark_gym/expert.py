@@ -21,23 +21,38 @@ it is rolled out with the env's own integrator and checked exactly (:meth:`_Trac
 predict_execution`): the explicit-Euler plan that the planner verified is not exactly what a car
 can drive (its node headings lead the smooth path's tangent by half an element's turn, which
 turns the front corners by up to ~0.1 m at the plan's clearances of a few cm). When neither
-reference variant stays clear, the plan is made again on twice the elements with
-``retry_margin`` of clearance (:attr:`ExpertConfig.retry_planner`).
+reference variant stays clear, the plan is optimised again on twice the elements with
+``retry_margin`` of clearance (:attr:`ExpertConfig.retry_planner`), from the first plan's own
+coarse stage (its hybrid A* path is not searched again).
 
 Off the plan (a disturbance, or a DAgger query from the learner's state): when the deviation
 passes ``check_*`` the closed loop from the current state is predicted again, and when that
-prediction fails or the deviation passes ``replan_*``, the expert re-solves
-(:meth:`PlannerExpert.replan`) along a ladder of rungs, each warm-started and verified:
+prediction fails or the deviation passes ``replan_*``, the expert answers along a ladder of
+rungs, cheapest first. Every accepted answer is certified the same way: the tracker's closed
+loop on it, rolled out from the car's state with the env's own integrator, parks and the exact
+car rectangle stays clear of every obstacle (at <= ``check_step`` of travel). The env then
+reproduces that prediction step for step, so while the car is where the accepted prediction
+has it (``certified_tolerance``) nothing is checked or re-solved, however far from the plan.
 
-1. **window**: a small OCP (20 or 40 elements, its own cached solvers) from the current state
+1. **keep**: the plan as it is (the prediction from here is clear and parks; about 2-10 ms);
+2. **rejoin**: the same reference re-timed by whole control periods so that the tracker aims at
+   one of the reference steps nearest the car (:meth:`_Tracker.rejoin_steps`; the arrays and
+   LQR gains are shared, a few ms per candidate);
+3. **slow**: the plan's path from a little before the car on, driven slower
+   (:func:`time_scaled` by each of ``slow_factors``: the same verified path, more time for the
+   steering to catch up; a new reference and gains, ~5 ms each);
+4. **window**: a small OCP (20 or 40 elements, its own cached solvers) from the current state
    to the plan's node ``window`` s ahead (all seven profiles fixed there), warm-started from
    the predicted closed loop (consistent with the car's actual state, which the plan's nodes
    are not; where that loop would hit something, the plan's nodes spliced onto the state),
    tunnels re-grown around that guess; the rest of the plan is kept;
-2. **remaining**: :func:`planners.tunnel_planner.optimise` from the current state to the goal
+5. **remaining**: :func:`planners.tunnel_planner.optimise` from the current state to the goal
    on the remaining plan spliced onto the current state (tunnels re-grown, the optimiser's
    recovery ladder, no refinement);
-3. **full**: :func:`planners.planner.plan` from the current state (hybrid A* again).
+6. **full**: :func:`planners.planner.plan` from the current state (hybrid A* again).
+
+The first three need no optimiser; :meth:`PlannerExpert.replan` (an explicit re-solve) uses the
+last three by default.
 
 When every rung fails the expert keeps tracking its old plan, counts a re-solve failure and
 waits ``replan_cooldown`` steps before it tries again. When the first plan of an episode fails
