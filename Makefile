@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 OUT ?= out
 
-.PHONY: all install demo test test-slow bench bench-coarse bench-full bench-env bench-env-highway bench-expert lint format clean
+.PHONY: all install demo test test-slow bench bench-coarse bench-full bench-full-paper bench-full-tpcap bench-full-compare bench-full-paper-form bench-env bench-env-highway bench-expert lint format clean
 
 all: test
 
@@ -33,10 +33,25 @@ test-slow: $(STAMP)
 bench: bench-coarse bench-full bench-env bench-expert
 
 bench-coarse: $(STAMP)
-	$(BIN)/python -m experiments.benchmark --cases planners/data/tpcap --cases planners/data/liom115 --stage coarse --out $(OUT)/bench-coarse --overwrite
+	$(BIN)/python -m experiments.benchmark $(CASES) --stage coarse --out $(OUT)/bench-coarse --overwrite
 
-bench-full: $(STAMP)
-	$(BIN)/python -m experiments.benchmark --cases planners/data/tpcap --cases planners/data/liom115 --stage full --out $(OUT)/bench-full --overwrite
+CASES := --cases planners/data/tpcap --cases planners/data/liom115
+
+# the full planner: paper preset on all 135 cases, tpcap preset on TPCAP, the full-OCP
+# comparison (Fig. 12's claim; ~10 min) and the paper's pure two-disc tunnel form
+bench-full: bench-full-paper bench-full-tpcap bench-full-compare bench-full-paper-form
+
+bench-full-paper: $(STAMP)
+	$(BIN)/python -m experiments.benchmark $(CASES) --stage full --out $(OUT)/bench-full --overwrite
+
+bench-full-tpcap: $(STAMP)
+	$(BIN)/python -m experiments.benchmark --cases planners/data/tpcap --stage full --preset tpcap --out $(OUT)/bench-full-tpcap --overwrite
+
+bench-full-compare: $(STAMP)
+	$(BIN)/python -m experiments.benchmark $(CASES) --stage full --compare full-ocp --full-time-limit 30 --figures 2 --out $(OUT)/bench-full-compare --overwrite
+
+bench-full-paper-form: $(STAMP)
+	$(BIN)/python -m experiments.benchmark $(CASES) --stage full --form paper --figures 0 --out $(OUT)/bench-full-paper-form --overwrite
 
 bench-env: $(STAMP)
 	$(BIN)/python -m experiments.bench_env
