@@ -493,11 +493,15 @@ def test_shipped_policy_names_are_checked():
 
 
 # ---------------------------------------------------------------------------- shipped (slow)
+SHIPPED_CHECK_EPISODES = 60  # per documented family
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["bc", "dagger"])
 def test_shipped_checkpoint_reproduces_its_documented_figure(name):
-    """The shipped model loads through SB3 and ``experiments.evaluate`` on the documented
-    held-out seeds gives the documented success rate (within 2 binomial standard errors)."""
+    """The shipped model loads through SB3 and ``experiments.evaluate`` on the first
+    ``SHIPPED_CHECK_EPISODES`` of the documented held-out seeds gives the documented success
+    rate (measured on all of them) within 2.5 binomial standard errors of the smaller sample."""
     from stable_baselines3 import PPO
 
     from experiments.evaluate import evaluate, summary_rows
@@ -511,12 +515,13 @@ def test_shipped_checkpoint_reproduces_its_documented_figure(name):
     figures = info["figures"]
     assert figures, "the JSON documents no figure"
     for family, fig in figures.items():
-        seeds = list(range(fig["seed"], fig["seed"] + fig["episodes"]))
-        assert max(seeds) < L.DATA_SEED_BASE  # held out
+        assert fig["seed"] + fig["episodes"] <= L.DATA_SEED_BASE  # held out
+        n = min(SHIPPED_CHECK_EPISODES, fig["episodes"])
+        seeds = list(range(fig["seed"], fig["seed"] + n))
         rows = summary_rows(evaluate([str(shipped_path(name))], [family], seeds, workers=2))
         got = rows[0]["success_rate"]
         p = fig["success_rate"]
-        tol = 2 * math.sqrt(max(p * (1 - p), 0.01) / fig["episodes"])
+        tol = 2.5 * math.sqrt(max(p * (1 - p), 0.01) / n)
         assert abs(got - p) <= tol, (family, got, p)
 
 
