@@ -466,3 +466,38 @@ def test_replan_rungs_are_checked():
         expert.replan(rungs=("teleport",))
     assert expert.replan(rungs=("keep",)) == "keep"
     assert expert.rung_counts()["keep"] == 1
+
+
+def test_dense_retry_reuses_the_coarse_stage(monkeypatch):
+    """The dense retry optimises the first plan's own Traj_P again (twice the elements,
+    retry_margin of clearance) without searching the hybrid A* path again."""
+    from planners import hybrid_astar
+    from planners.geometry import ObstacleMap, verify_trajectory
+
+    env = gym.make("TunnelPark-v0", family="parallel")
+    obs, _ = env.reset(seed=3)
+    expert = PlannerExpert(env)
+    expert.predict(obs)
+    tr = expert._trackers[0]
+    first = tr.result
+    assert first.success and first.coarse is not None
+
+    def no_search(*args, **kwargs):
+        raise AssertionError("the hybrid A* search ran again")
+
+    monkeypatch.setattr(hybrid_astar.HybridAStar, "search", no_search)
+    scen = env.unwrapped.scenario
+    dense = tr._dense_retry(scen, first)
+    cfg = expert.config
+    assert dense.success
+    assert len(dense.trajectory) >= 2 * cfg.optimiser.n_fe + 1
+    assert np.allclose(dense.trajectory.states[0, :3], scen.start.state[:3], atol=1e-6)
+    assert np.allclose(dense.trajectory.states[-1, :3], scen.goal.state[:3], atol=1e-6)
+    rep = verify_trajectory(
+        dense.trajectory,
+        ObstacleMap(scen),
+        env.unwrapped.vehicle,
+        margin=cfg.retry_planner.optimiser.verify_margin,
+    )
+    assert rep.ok
+    assert dense.times["total"] == pytest.approx(first.times["total"] + dense.times["dense_retry"])
