@@ -206,8 +206,8 @@ def plot_success(path: Path, rows: Sequence[dict[str, Any]], labels, families, n
             a, b = _wilson(p, r["episodes"])
             xs.append(fi + (pi - (len(labels) - 1) / 2) * width)
             ys.append(100 * p)
-            lo.append(100 * (p - a))
-            hi.append(100 * (b - p))
+            lo.append(100 * max(0.0, p - a))  # the bounds hold p up to rounding
+            hi.append(100 * max(0.0, b - p))
         ax.bar(xs, ys, width * 0.92, yerr=[lo, hi], capsize=2, label=lab, color=f"C{pi % 10}")
     ax.set_xticks(range(len(families)), families)
     ax.set_ylabel("success rate (%)")
