@@ -501,3 +501,40 @@ def test_dense_retry_reuses_the_coarse_stage(monkeypatch):
     )
     assert rep.ok
     assert dense.times["total"] == pytest.approx(first.times["total"] + dense.times["dense_retry"])
+
+
+# ------------------------------------------------------------------ window rung
+def test_window_elements_never_longer_than_the_plans():
+    cfg = ExpertConfig()
+    assert cfg.window_optimiser(2.5).n_fe == 20
+    # the plan's elements are shorter than window_element_time: the window follows them
+    assert cfg.window_optimiser(2.5, element_time=0.08).n_fe == 40
+    assert cfg.window_optimiser(1.5, element_time=0.08).n_fe == 20
+    assert cfg.window_optimiser(2.5, element_time=0.5).n_fe == 20
+
+
+@pytest.mark.parametrize(
+    "family,seed,adopted", [("perpendicular", 4, True), ("perpendicular", 8, False)]
+)
+def test_window_from_an_on_plan_state_succeeds(family, seed, adopted):
+    """From a state on the plan (a minimum-time plan, its controls at their bounds) the window
+    OCP is feasible: its trajectory starts at the car's state, ends where the plan ends, is
+    collision-free for the real car; where the tracker's closed loop on it parks clear it is
+    adopted (seed 8: the exact check of that loop refuses it, and the expert goes on)."""
+    from planners.geometry import verify_trajectory
+
+    env, expert, tr = _expert_at(family, seed, 16)
+    state, t = env.unwrapped.state.copy(), float(env.unwrapped.time)
+    plan = tr.ref.trajectory
+    assert np.hypot(*(state[:2] - tr.ref.states[tr.ref.index(t), :2])) < 0.03  # on the plan
+    u0 = tr._first_control(state, tr.ref.controls[tr.ref.index(t)])
+    out = tr._window(state, t, u0)
+    assert not isinstance(out, str), out
+    traj, tunnels = out
+    assert np.allclose(traj.states[0], state, atol=1e-6)
+    assert verify_trajectory(traj, tr.omap, env.unwrapped.vehicle, max_step=0.05).ok
+    # the joined trajectory ends where the plan ends (the rest of the plan is kept)
+    assert np.allclose(traj.states[-1], plan.states[-1], atol=1e-6)
+    # adopted only when its predicted closed loop parks clear
+    assert (tr._commit(traj, t, tunnels, "window", state) is None) == adopted
+    assert (tr.ref.source == "window") == adopted

@@ -41,11 +41,11 @@ has it (``certified_tolerance``) nothing is checked or re-solved, however far fr
 3. **slow**: the plan's path from a little before the car on, driven slower
    (:func:`time_scaled` by each of ``slow_factors``: the same verified path, more time for the
    steering to catch up; a new reference and gains, ~5 ms each);
-4. **window**: a small OCP (20 or 40 elements, its own cached solvers) from the current state
-   to the plan's node ``window`` s ahead (all seven profiles fixed there), warm-started from
+4. **window**: a small OCP (20 or 40 elements, its own cached solvers, elements no longer than
+   the plan's own) from the current state to the plan's node ``window`` s ahead (its five
+   states fixed there), warm-started from the plan's nodes spliced onto the state, then from
    the predicted closed loop (consistent with the car's actual state, which the plan's nodes
-   are not; where that loop would hit something, the plan's nodes spliced onto the state),
-   tunnels re-grown around that guess; the rest of the plan is kept;
+   are not), tunnels re-grown around each guess; the rest of the plan is kept;
 5. **remaining**: :func:`planners.tunnel_planner.optimise` from the current state to the goal
    on the remaining plan spliced onto the current state (tunnels re-grown, the optimiser's
    recovery ladder, no refinement);
@@ -169,7 +169,7 @@ class ExpertConfig:
     Window rung: the plan is rejoined at its node ``window`` s ahead (at the goal when less
     than ``window_lead`` s would be left), warm-started from the predicted closed loop;
     ``window_elements`` (OCP sizes, the fewest with elements of at most
-    ``window_element_time`` s), ``window_tunnel`` (its boxes; ``n_boxes`` is set to elements
+    ``window_element_time`` s and at most the plan's own element length), ``window_tunnel`` (its boxes; ``n_boxes`` is set to elements
     + 1), ``window_solver`` (its own cached solvers; fatrop is bounded by ``max_iter``).
     ``remaining_budget`` / ``full_budget`` (s): time limits of the other rungs.
 
@@ -362,14 +362,20 @@ class ExpertConfig:
         opt = self.planner.optimiser
         return OptimiserConfig() if opt is None else opt
 
-    def window_optimiser(self, duration: float | None = None) -> OptimiserConfig:
+    def window_optimiser(
+        self, duration: float | None = None, element_time: float | None = None
+    ) -> OptimiserConfig:
         """The optimiser settings of the window rung for a piece of ``duration`` s: the fewest
-        of ``window_elements`` with elements no longer than ``window_element_time`` (else the
+        of ``window_elements`` with elements no longer than ``window_element_time`` or
+        ``element_time`` (s; the plan's own element length), whichever is shorter (else the
         most), no fallback solver, no refinement."""
         sizes = self.window_elements
         n = sizes[-1]
+        h = self.window_element_time
+        if element_time is not None and element_time > 0.0:
+            h = min(h, float(element_time))
         if duration is not None:
-            n = next((k for k in sizes if k * self.window_element_time >= duration), sizes[-1])
+            n = next((k for k in sizes if k * h >= duration - 1e-9), sizes[-1])
         return self.optimiser.with_(
             n_fe=n,
             tunnel=replace(self.window_tunnel, n_boxes=n + 1),
@@ -1108,9 +1114,17 @@ class _Tracker:
 
     def _window(self, state, t, u0):
         """Window rung: rejoin the plan at its node about ``window`` s ahead (or at the goal,
-        when less than ``window_lead`` s would be left after it), warm-started from the
-        tracker's own predicted closed loop (consistent with the car's dynamics from its actual
-        state, which the plan's Euler nodes are not), tunnels re-grown around that guess."""
+        when less than ``window_lead`` s would be left after it).
+
+        The plan is minimum-time: along most of it a, omega and phi sit at their bounds, and it
+        is feasible for explicit Euler at *its own* element length. The window's elements are
+        therefore never longer than the plan's (:meth:`ExpertConfig.window_optimiser`): on
+        coarser elements the heading answers the steering half an element later, the same
+        saturated turn can no longer reach the joined node (fixed in x, y, theta, v, phi) and
+        the window OCP is infeasible even from a state on the plan. Two warm starts, each with
+        its tunnels grown around it: the plan's own verified nodes spliced onto the state (the
+        boxes then have the clearance the plan had), then the tracker's predicted closed loop
+        (consistent with the car's actual dynamics) when the first fails."""
         cfg = self.config
         ref = self.ref
         traj = ref.trajectory
@@ -1133,24 +1147,27 @@ class _Tracker:
         controls = np.concatenate([ctrl, end_u])
         controls[0] = u0
         predicted = Trajectory(np.linspace(0.0, span, len(states)), states, controls)
-        ocfg = cfg.window_optimiser(span)
+        plan_h = traj.duration / max(len(traj.t) - 1, 1)
+        ocfg = cfg.window_optimiser(span, plan_h)
         goal = Configuration(*end_s[0], a=float(end_u[0, 0]), omega=float(end_u[0, 1]))
         start = self._start(state, u0)
         task = replace(self.scenario, start=start, goal=goal)
         veh = self.base.vehicle
         pveh = cfg.planning_vehicle(veh)
-        # the predicted closed loop first; where it would hit something its tunnel cannot be
-        # grown, and the plan's own (verified) nodes spliced onto the state serve instead
-        for guess in (predicted, splice(traj, state, now, until, control=u0)):
+        # the plan's own (verified) nodes spliced onto the state first, then the predicted
+        # closed loop (its tunnel cannot be grown where it would hit something)
+        why = "tunnel failed"
+        for guess in (splice(traj, state, now, until, control=u0), predicted):
             if start.v == 0.0 and start.a == 0.0:
                 guess = with_start_dwell(guess, ocfg.n_fe)
             ts, sol, _, _ = solve_on_tunnels(task, guess, guess, pveh, self.omap, ocfg)
-            if sol is not None:
+            if sol is None:
+                continue
+            if sol.success:
                 break
-        if sol is None:
-            return "tunnel failed"
-        if not sol.success:
-            return f"ocp {sol.status.value}"
+            why = f"ocp {sol.status.value}"
+        else:
+            return why
         rep = verify_trajectory(sol.trajectory, self.omap, veh, max_step=ocfg.verify_step)
         if not rep.ok:
             return "unsafe after verify"
