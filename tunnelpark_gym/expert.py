@@ -43,9 +43,9 @@ has it (``certified_tolerance``) nothing is checked or re-solved, however far fr
    steering to catch up; a new reference and gains, ~5 ms each);
 4. **window**: a small OCP (20 or 40 elements, its own cached solvers, elements no longer than
    the plan's own) from the current state to the plan's node ``window`` s ahead (its five
-   states fixed there), warm-started from the plan's nodes spliced onto the state, then from
-   the predicted closed loop (consistent with the car's actual state, which the plan's nodes
-   are not), tunnels re-grown around each guess; the rest of the plan is kept;
+   states fixed there), warm-started from the plan's nodes spliced onto the state (where
+   their tunnel cannot be grown: from the predicted closed loop), tunnels re-grown around that
+   guess; the rest of the plan is kept;
 5. **remaining**: :func:`planners.tunnel_planner.optimise` from the current state to the goal
    on the remaining plan spliced onto the current state (tunnels re-grown, the optimiser's
    recovery ladder, no refinement);
@@ -1121,10 +1121,10 @@ class _Tracker:
         therefore never longer than the plan's (:meth:`ExpertConfig.window_optimiser`): on
         coarser elements the heading answers the steering half an element later, the same
         saturated turn can no longer reach the joined node (fixed in x, y, theta, v, phi) and
-        the window OCP is infeasible even from a state on the plan. Two warm starts, each with
-        its tunnels grown around it: the plan's own verified nodes spliced onto the state (the
-        boxes then have the clearance the plan had), then the tracker's predicted closed loop
-        (consistent with the car's actual dynamics) when the first fails."""
+        the window OCP is infeasible even from a state on the plan. The warm start and the
+        tunnels around it: the plan's own verified nodes spliced onto the state (the boxes then
+        have the clearance the plan had); the tracker's predicted closed loop (consistent with
+        the car's actual dynamics) only where that tunnel cannot be grown."""
         cfg = self.config
         ref = self.ref
         traj = ref.trajectory
@@ -1154,20 +1154,19 @@ class _Tracker:
         task = replace(self.scenario, start=start, goal=goal)
         veh = self.base.vehicle
         pveh = cfg.planning_vehicle(veh)
-        # the plan's own (verified) nodes spliced onto the state first, then the predicted
-        # closed loop (its tunnel cannot be grown where it would hit something)
-        why = "tunnel failed"
+        # the plan's own (verified) nodes spliced onto the state; where their tunnel cannot be
+        # grown, the predicted closed loop (a second OCP after a failed one would double the
+        # cost of the states that need a new gear sequence, and rescued none measured)
         for guess in (splice(traj, state, now, until, control=u0), predicted):
             if start.v == 0.0 and start.a == 0.0:
                 guess = with_start_dwell(guess, ocfg.n_fe)
             ts, sol, _, _ = solve_on_tunnels(task, guess, guess, pveh, self.omap, ocfg)
-            if sol is None:
-                continue
-            if sol.success:
+            if sol is not None:
                 break
-            why = f"ocp {sol.status.value}"
-        else:
-            return why
+        if sol is None:
+            return "tunnel failed"
+        if not sol.success:
+            return f"ocp {sol.status.value}"
         rep = verify_trajectory(sol.trajectory, self.omap, veh, max_step=ocfg.verify_step)
         if not rep.ok:
             return "unsafe after verify"
