@@ -518,7 +518,8 @@ def test_shipped_checkpoint_reproduces_its_documented_figure(name):
         assert fig["seed"] + fig["episodes"] <= L.DATA_SEED_BASE  # held out
         n = min(SHIPPED_CHECK_EPISODES, fig["episodes"])
         seeds = list(range(fig["seed"], fig["seed"] + n))
-        rows = summary_rows(evaluate([str(shipped_path(name))], [family], seeds, workers=2))
+        # in-process: forked pool workers of a parent that already ran torch stall
+        rows = summary_rows(evaluate([str(shipped_path(name))], [family], seeds, workers=1))
         got = rows[0]["success_rate"]
         p = fig["success_rate"]
         tol = 2.5 * math.sqrt(max(p * (1 - p), 0.01) / n)
