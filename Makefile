@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 OUT ?= out
 
-.PHONY: all install demo test test-slow bench bench-coarse bench-full bench-full-paper bench-full-tpcap bench-full-compare bench-full-paper-form bench-env bench-env-highway bench-expert lint format clean
+.PHONY: all install demo test test-slow bench bench-coarse bench-full bench-full-paper bench-full-tpcap bench-full-compare bench-full-paper-form bench-env bench-env-highway bench-expert report lint format clean
 
 all: test
 
@@ -63,6 +63,10 @@ bench-env-highway: $(STAMP)
 
 bench-expert: $(STAMP)
 	$(BIN)/python -m experiments.bench_expert
+
+# planner vs the shipped BC / DAgger policies and random on 200 held-out episodes per family
+report: $(STAMP)
+	$(BIN)/python -m experiments.report --out $(OUT)/report --episodes 200 --seed 0 --families parallel perpendicular --workers 2 --overwrite
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
