@@ -55,6 +55,8 @@ __all__ = [
     "ObsNormalizer",
     "PolicySpec",
     "BCConfig",
+    "add_fit_arguments",
+    "fit_settings",
     "BCHistory",
     "make_ppo",
     "export_ppo",
@@ -1141,3 +1143,40 @@ def collect(
 
 def _mix(a: int, b: int) -> int:
     return int(np.random.SeedSequence([int(a), int(b)]).generate_state(1)[0])
+
+
+# ============================================================================ CLI options
+def add_fit_arguments(parser) -> None:
+    """The options of the supervised fit (:class:`BCConfig` less epochs and seed) and of the
+    network (:class:`PolicySpec`), shared by ``train_bc`` and ``train_dagger``."""
+    d, s = BCConfig(), PolicySpec()
+    parser.add_argument("--batch-size", type=int, default=d.batch_size)
+    parser.add_argument("--lr", type=float, default=d.lr)
+    parser.add_argument("--weight-decay", type=float, default=d.weight_decay)
+    parser.add_argument("--val-fraction", type=float, default=d.val_fraction)
+    parser.add_argument("--loss", choices=("nll", "mse"), default=d.loss)
+    parser.add_argument("--net-arch", type=int, nargs="+", default=list(s.net_arch))
+    parser.add_argument("--activation", choices=("relu", "tanh"), default=s.activation)
+    parser.add_argument("--log-std-init", type=float, default=s.log_std_init)
+    parser.add_argument(
+        "--no-mirror", action="store_true",
+        help="do not add the left-right mirror image of every training state",
+    )  # fmt: skip
+    parser.add_argument(
+        "--threads", type=int, default=0, help="torch threads for training (0: torch's default)"
+    )
+
+
+def fit_settings(args, **bc_fields) -> tuple[BCConfig, PolicySpec]:
+    """``(BCConfig, PolicySpec)`` from the options of :func:`add_fit_arguments`; ``bc_fields``
+    adds the rest (e.g. ``epochs``, ``seed``). Raises ValueError naming a bad value."""
+    config = BCConfig(
+        batch_size=args.batch_size,
+        lr=args.lr,
+        weight_decay=args.weight_decay,
+        val_fraction=args.val_fraction,
+        loss=args.loss,
+        mirror=not args.no_mirror,
+        **bc_fields,
+    )
+    return config, PolicySpec(tuple(args.net_arch), args.activation, args.log_std_init)

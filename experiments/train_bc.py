@@ -36,7 +36,9 @@ from .learning import (
     ObsNormalizer,
     PolicySpec,
     action_mse,
+    add_fit_arguments,
     export_ppo,
+    fit_settings,
     load_minari,
     make_ppo,
     plot_curves,
@@ -121,26 +123,13 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     d = BCConfig()
-    s = PolicySpec()
     p.add_argument(
         "--dataset", nargs="+", required=True, help="Minari dataset folders / .npz files"
     )
     p.add_argument("--out", required=True, help="model path (.zip added)")
     p.add_argument("--epochs", type=int, default=d.epochs)
     p.add_argument("--seed", type=int, default=d.seed)
-    p.add_argument("--batch-size", type=int, default=d.batch_size)
-    p.add_argument("--lr", type=float, default=d.lr)
-    p.add_argument("--weight-decay", type=float, default=d.weight_decay)
-    p.add_argument("--val-fraction", type=float, default=d.val_fraction)
-    p.add_argument("--loss", choices=("nll", "mse"), default=d.loss)
-    p.add_argument("--net-arch", type=int, nargs="+", default=list(s.net_arch))
-    p.add_argument("--activation", choices=("relu", "tanh"), default=s.activation)
-    p.add_argument("--log-std-init", type=float, default=s.log_std_init)
-    p.add_argument(
-        "--no-mirror", action="store_true",
-        help="do not add the left-right mirror image of every training state",
-    )  # fmt: skip
-    p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    add_fit_arguments(p)
     p.add_argument(
         "--all-episodes", action="store_true", help="also learn from failed expert episodes"
     )
@@ -154,17 +143,7 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     try:
-        spec = PolicySpec(tuple(args.net_arch), args.activation, args.log_std_init)
-        config = BCConfig(
-            epochs=args.epochs,
-            batch_size=args.batch_size,
-            lr=args.lr,
-            weight_decay=args.weight_decay,
-            loss=args.loss,
-            val_fraction=args.val_fraction,
-            seed=args.seed,
-            mirror=not args.no_mirror,
-        )
+        config, spec = fit_settings(args, epochs=args.epochs, seed=args.seed)
     except ValueError as exc:
         raise SystemExit(f"train_bc: {exc}") from None
     out = Path(args.out)

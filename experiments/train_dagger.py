@@ -58,8 +58,10 @@ from .learning import (
     PolicySpec,
     RolloutSettings,
     action_mse,
+    add_fit_arguments,
     data_seeds,
     export_ppo,
+    fit_settings,
     make_ppo,
     plot_curves,
     records_to_demos,
@@ -415,8 +417,6 @@ def plot_success(stats: Sequence[RoundStats], config: DaggerConfig, path: Path) 
 # ============================================================================ CLI
 def build_parser() -> argparse.ArgumentParser:
     d = DaggerConfig()
-    b = BCConfig()
-    s = PolicySpec()
     p = argparse.ArgumentParser(
         prog="python -m experiments.train_dagger",
         description=__doc__.split("\n\n")[0],
@@ -448,16 +448,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="seconds of expert time after which a rollout is cut (its states kept)",
     )  # fmt: skip
     p.add_argument("--eval-episodes", type=int, default=0, help="validation episodes per family")
-    p.add_argument("--batch-size", type=int, default=b.batch_size)
-    p.add_argument("--lr", type=float, default=b.lr)
-    p.add_argument("--weight-decay", type=float, default=b.weight_decay)
-    p.add_argument("--val-fraction", type=float, default=b.val_fraction)
-    p.add_argument("--loss", choices=("nll", "mse"), default=b.loss)
-    p.add_argument("--net-arch", type=int, nargs="+", default=list(s.net_arch))
-    p.add_argument("--activation", choices=("relu", "tanh"), default=s.activation)
-    p.add_argument("--log-std-init", type=float, default=s.log_std_init)
-    p.add_argument("--no-mirror", action="store_true", help="no mirrored training states")
-    p.add_argument("--threads", type=int, default=0, help="torch threads for training")
+    add_fit_arguments(p)
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--no-progress", action="store_true")
     return p
@@ -471,6 +462,7 @@ def main(argv: list[str] | None = None) -> int:
         sys.argv[1:] if argv is None else argv
     )
     try:
+        bc, policy = fit_settings(args, seed=args.seed)
         config = DaggerConfig(
             families=tuple(args.family),
             rounds=args.rounds,
@@ -487,16 +479,8 @@ def main(argv: list[str] | None = None) -> int:
             eval_episodes=args.eval_episodes,
             max_episode_steps=args.max_episode_steps,
             label_budget=args.label_budget,
-            bc=BCConfig(
-                batch_size=args.batch_size,
-                lr=args.lr,
-                weight_decay=args.weight_decay,
-                val_fraction=args.val_fraction,
-                loss=args.loss,
-                seed=args.seed,
-                mirror=not args.no_mirror,
-            ),
-            policy=PolicySpec(tuple(args.net_arch), args.activation, args.log_std_init),
+            bc=bc,
+            policy=policy,
         )
     except ValueError as exc:
         raise SystemExit(f"train_dagger: {exc}") from None
