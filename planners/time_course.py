@@ -211,6 +211,13 @@ class GridProfile:
         return self.times[i] + tau
 
 
+def _held_steer(path: CoarsePath, vehicle: VehicleParams) -> np.ndarray:
+    """The steer of the motion from each path sample on, clipped to Phi_max; the last sample
+    repeats its predecessor's (so at s = s_end the last interval's steer holds)."""
+    phi = np.clip(path.phi, -vehicle.phi_max, vehicle.phi_max)
+    return phi[np.minimum(np.arange(len(phi)), len(phi) - 2)]
+
+
 class TimeCourse:
     """Traj_P: the path with its minimum-time speed profile (one :class:`SpeedProfile` or
     :class:`GridProfile` per stretch between gear changes). Times in seconds from 0, travel in
@@ -275,8 +282,7 @@ class TimeCourse:
         holds every breakpoint of it: the path's samples shifted by +-ramp/2 and the ends."""
         ps = path.s
         s_end = float(ps[-1])
-        hold = np.clip(path.phi, -vehicle.phi_max, vehicle.phi_max)
-        hold = hold[np.minimum(np.arange(len(ps)), len(ps) - 2)]  # last repeats its predecessor
+        hold = _held_steer(path, vehicle)
         p0 = float(hold[0] if phi_start is None else phi_start)
         p1 = float(hold[-2] if phi_end is None else phi_end)
         h = 0.5 * ramp
@@ -374,12 +380,8 @@ class TimeCourse:
         of the path sample at or before ``s`` (zero-order hold), clipped."""
         if self._grid is not None:
             return np.interp(s, self._grid, self._phi_grid)
-        ps = self.path.s
-        k = np.clip(np.searchsorted(ps, s, side="right") - 1, 0, len(ps) - 1)
-        # the last sample's steer repeats its predecessor's; at s = s_end use the last interval
-        k = np.minimum(k, len(ps) - 2)
-        phi = self.path.phi[k]
-        return np.clip(phi, -self.vehicle.phi_max, self.vehicle.phi_max)
+        k = np.clip(np.searchsorted(self.path.s, s, side="right") - 1, 0, len(self.path.s) - 1)
+        return _held_steer(self.path, self.vehicle)[k]
 
     def _assemble(self, t: np.ndarray, s: np.ndarray, v: np.ndarray) -> Trajectory:
         poses = self._pose_at(s)
