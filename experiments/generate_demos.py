@@ -1,13 +1,22 @@
 """Demonstrations of the planner expert in TunnelPark-v0, saved as a Minari dataset.
 
     python -m experiments.generate_demos --family F --episodes N --seed S --out DIR
-        [--workers K] [--ray ADDRESS] [--difficulty 0.5] [--keep-failed] [--overwrite]
-        [--no-progress]
+        [--workers K] [--ray ADDRESS] [--difficulty 0.5] [--noise SIGMA] [--keep-failed]
+        [--overwrite] [--no-progress]
 
 Episode i is the expert (:class:`tunnelpark_gym.expert.PlannerExpert`) in
 ``gym.make("TunnelPark-v0", family=F, difficulty=D)`` reset with seed S + i, whatever the
 number of workers (``--workers K`` processes on this machine, or a Ray cluster with
 ``--ray ADDRESS``; ``local`` starts a local Ray instance; ``pip install 'tunnelpark[ray]'``).
+
+``--noise SIGMA`` (DART, Laskey et al. 2017): the EXECUTED action is the expert's action plus
+Gaussian noise of std SIGMA (normalised action units, then clipped to [-1, 1]), drawn from
+``np.random.default_rng([seed of the episode, NOISE_STREAM])`` (the same for any number of
+workers); the expert answers from the states actually visited, so the data shows how it
+recovers from small errors. The dataset's ``actions`` are the executed (noisy) ones (the
+recovered env replays the episode from them); the LABELS are the expert's clean actions, in
+``infos["expert_action"]``: row k + 1 holds the clean action of step k (row 0 repeats step
+0's), which :func:`experiments.learning.load_minari` trains on.
 
 Kept: the episodes in which the expert parked (with ``--keep-failed`` also those that ended in a
 collision or a time-out). Rejected, counted and reported (never silently dropped): episodes
@@ -26,7 +35,8 @@ first): the env's ``is_success``, ``collision``, ``t`` (s), ``speed`` (m/s), ``d
 ``heading_error`` (rad), ``state`` ([x, y, theta, v, phi]) and the expert's ``planned_tf``
 (s, of the episode's first plan), ``plan_status`` (code, :data:`PLAN_STATUS_CODES`),
 ``plan_time`` (s), ``expert_decision`` (index in ``DECISIONS``), ``expert_tracking_error`` (m),
-``expert_replans`` and ``expert_decision_time`` (s).
+``expert_replans`` and ``expert_decision_time`` (s), and ``expert_action`` (2,) (the clean
+expert action, see ``--noise``).
 """
 
 from __future__ import annotations
@@ -60,26 +70,68 @@ __all__ = [
     "main",
     "DEMO_FAMILIES",
     "ENV_ID",
+    "NOISE_STREAM",
+    "NoisyExpertPolicy",
 ]
 
 ENV_ID = "TunnelPark-v0"
 DEMO_FAMILIES = ("perpendicular", "parallel", "angled", "cluttered", "tpcap", "liom", "mixed")
+#: second entry of the noise generator's seed (the first is the episode's env seed)
+NOISE_STREAM = 0xDA27
+
+
+class NoisyExpertPolicy(ExpertPolicy):
+    """The planner expert whose executed action carries Gaussian noise (DART).
+
+    ``act(obs)`` returns ``clip(expert action + N(0, noise^2 I), -1, 1)`` (normalised action
+    units); the clean expert action of that decision is kept in :attr:`label` and written to
+    the dataset's infos as ``expert_action``. ``noise = 0`` gives the expert itself (and
+    ``expert_action`` equal to the executed action). ``reset(seed)`` reseeds the noise from the
+    episode's seed (:data:`NOISE_STREAM`).
+    """
+
+    def __init__(self, noise: float, name: str = "planner", config=None):
+        noise = float(noise)
+        if not (np.isfinite(noise) and 0.0 <= noise <= 2.0):
+            raise ValueError(f"noise must be a number in [0, 2], got {noise!r}")
+        super().__init__(name=name, config=config)
+        self.noise = noise
+        self.label = np.zeros(2, np.float32)
+        self._rng = np.random.default_rng([0, NOISE_STREAM])
+
+    def reset(self, seed: int | None = None) -> None:
+        super().reset(seed)
+        self._rng = np.random.default_rng([int(seed or 0), NOISE_STREAM])
+        self.label = np.zeros(2, np.float32)
+
+    def act(self, obs) -> np.ndarray:
+        clean = np.asarray(super().act(obs), np.float32).reshape(-1)
+        self.label = clean.copy()
+        if self.noise == 0.0:
+            return clean
+        noisy = clean + self._rng.normal(0.0, self.noise, clean.shape)
+        return np.clip(noisy, -1.0, 1.0).astype(np.float32)
+
+    def dataset_info(self, info):
+        row = super().dataset_info(info)
+        row["expert_action"] = self.label.astype(np.float64).copy()
+        return row
 
 
 # ------------------------------------------------------------------------------ episodes
 class _State:
-    def __init__(self, family: str, difficulty: float, expert_config):
+    def __init__(self, family: str, difficulty: float, expert_config, noise: float = 0.0):
         import gymnasium as gym
 
         import tunnelpark_gym  # noqa: F401
 
         self.family = family
         self.env = gym.make(ENV_ID, family=family, difficulty=difficulty)
-        self.policy = ExpertPolicy("planner", expert_config)
+        self.policy = NoisyExpertPolicy(noise, "planner", expert_config)
 
 
-def _init(family, difficulty, expert_config):
-    return _State(family, difficulty, expert_config)
+def _init(family, difficulty, expert_config, noise=0.0):
+    return _State(family, difficulty, expert_config, noise)
 
 
 def _episode(state: _State, payload) -> EpisodeResult:
@@ -157,6 +209,7 @@ def generate(
     workers: int = 1,
     ray: str | None = None,
     difficulty: float = 0.5,
+    noise: float = 0.0,
     keep_failed: bool = False,
     overwrite: bool = False,
     progress: bool = False,
@@ -167,8 +220,10 @@ def generate(
     """Run the expert on seeds ``seed .. seed + episodes - 1`` and write the dataset to ``out``.
 
     See the module docstring. ``crash_hook(seed)`` (tests) runs in the worker before an
-    episode. Raises ``ValueError`` for bad arguments (an unknown family, an existing ``out``
-    without ``overwrite``) and when no episode can be kept.
+    episode. ``noise``: std of the Gaussian noise on the executed actions (normalised units;
+    see the module docstring). Raises ``ValueError`` for bad arguments (an unknown family, a
+    noise outside [0, 2], an existing ``out`` without ``overwrite``) and when no episode can
+    be kept.
     """
     import gymnasium as gym
     import minari
@@ -181,6 +236,8 @@ def generate(
         raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
     if not 0.0 <= float(difficulty) <= 1.0:
         raise ValueError(f"difficulty must be in [0, 1], got {difficulty!r}")
+    if not (isinstance(noise, (int, float)) and 0.0 <= float(noise) <= 2.0):
+        raise ValueError(f"noise must be a number in [0, 2], got {noise!r}")
     out = Path(out)
     if out.exists() and not overwrite:
         raise ValueError(f"output folder {str(out)!r} exists; pass --overwrite to replace it")
@@ -201,7 +258,7 @@ def generate(
             _episode,
             [(s, crash_hook) for s in seeds],
             _init,
-            (family, float(difficulty), expert_config),
+            (family, float(difficulty), expert_config, float(noise)),
             workers,
             ray,
             bar,
@@ -227,6 +284,7 @@ def generate(
     report = DemoReport(
         family=family,
         difficulty=float(difficulty),
+        noise=float(noise),
         seeds=[seeds[0], seeds[-1]],
         requested=len(seeds),
         kept=len(kept),
@@ -253,7 +311,9 @@ def generate(
 
     description = (
         f"Planner-expert demonstrations in {ENV_ID} (family {family}, difficulty {difficulty}); "
-        f"episode i reset with seed {seeds[0]} + i; {len(kept)} of {len(seeds)} episodes kept "
+        f"episode i reset with seed {seeds[0]} + i; executed-action noise std {float(noise)} "
+        "(labels: infos expert_action, row k + 1 for step k); "
+        f"{len(kept)} of {len(seeds)} episodes kept "
         f"({', '.join(keep_outcomes)}); rejected: {dict(Counter(rejected.values()))}. "
         f"infos: plan_status codes {PLAN_STATUS_CODES}; expert_decision indexes {list(DECISIONS)}."
     )
@@ -317,6 +377,11 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--workers", type=int, default=1, help="worker processes")
     ap.add_argument("--ray", metavar="ADDRESS", help="run on Ray ('local' starts one here)")
     ap.add_argument("--difficulty", type=float, default=0.5, help="scenario difficulty in [0, 1]")
+    ap.add_argument(
+        "--noise", type=float, default=0.0,
+        help="DART: std of Gaussian noise on the executed actions (normalised units); "
+        "the labels (infos expert_action) stay the expert's clean actions",
+    )  # fmt: skip
     ap.add_argument("--keep-failed", action="store_true", help="also keep collisions and time-outs")
     ap.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -340,6 +405,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             workers=args.workers,
             ray=args.ray,
             difficulty=args.difficulty,
+            noise=args.noise,
             keep_failed=args.keep_failed,
             overwrite=args.overwrite,
             progress=not args.no_progress,

@@ -317,8 +317,12 @@ def load_minari(
     episode's observations ``o_0 .. o_{T-1}`` are paired with its actions ``a_0 .. a_{T-1}``
     (the final observation has no action). With ``success_only`` an episode is kept when its
     last ``infos["is_success"]`` is true (episodes without that info are kept when they
-    terminated); expert failures (a failed plan, a crash) never teach. Returns the arrays and
-    a summary dict (``episodes``, ``kept``, ``dropped``, ``steps``, ``env_spec``).
+    terminated); expert failures (a failed plan, a crash) never teach. The labels are the
+    episode's actions, or, where the infos hold ``expert_action`` (demonstrations recorded
+    with executed-action noise, ``generate_demos --noise``), the expert's clean actions:
+    ``infos["expert_action"][k + 1]`` labels observation k. Returns the arrays and a summary
+    dict (``episodes``, ``kept``, ``dropped``, ``steps``, ``labelled_by_expert_action`` (the
+    kept episodes labelled that way), ``env_spec``).
     """
     import minari
     from gymnasium import spaces
@@ -338,7 +342,7 @@ def load_minari(
         )
     obs_list, act_list, ep_list = [], [], []
     seeds: dict[int, int] = {}
-    kept = dropped = 0
+    kept = dropped = noisy = 0
     meta = list(ds.storage.get_episode_metadata(ds.episode_indices))
     for k, episode in enumerate(ds.iterate_episodes()):
         n = len(episode)
@@ -353,7 +357,13 @@ def load_minari(
             continue
         obs = np.asarray(episode.observations, dtype=np.float32)[:n]
         obs_list.append(obs)
-        act_list.append(np.asarray(episode.actions, dtype=np.float32).reshape(n, -1))
+        labels = episode.infos.get("expert_action") if isinstance(episode.infos, dict) else None
+        if labels is not None:  # DART data: executed actions are noisy, labels are clean
+            act = np.asarray(labels, dtype=np.float32).reshape(n + 1, -1)[1:]
+            noisy += 1
+        else:
+            act = np.asarray(episode.actions, dtype=np.float32).reshape(n, -1)
+        act_list.append(act)
         ep_list.append(np.full(n, kept, dtype=np.int64))
         seed = meta[k].get("seed") if k < len(meta) else None
         seeds[kept] = -1 if seed is None else int(np.asarray(seed).reshape(-1)[0])
@@ -369,6 +379,7 @@ def load_minari(
         "kept": kept,
         "dropped": dropped,
         "steps": len(demos),
+        "labelled_by_expert_action": noisy,
         "env_spec": None if spec is None else spec.to_json(),
     }
     return demos, summary

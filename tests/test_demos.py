@@ -138,3 +138,56 @@ def test_env_is_the_datasets(dataset):
     spec = load_demos(out).spec.env_spec
     env = gym.make(spec)
     assert env.unwrapped.family == "angled"
+
+
+def test_clean_demos_label_with_the_executed_action(dataset):
+    out, _ = dataset
+    for ep in load_demos(out).iterate_episodes():
+        assert np.array_equal(ep.infos["expert_action"][1:], ep.actions)
+
+
+def test_noisy_demos_execute_noise_and_label_the_experts_clean_action(dataset, tmp_path):
+    from experiments.learning import load_minari
+    from tunnelpark_gym.expert import PlannerExpert
+
+    noise = 0.1
+    out = tmp_path / "dart"
+    report = generate("angled", 1, 10, out, difficulty=0.0, noise=noise)
+    assert report["kept"] == 1 and report["noise"] == noise
+    (ep,) = load_demos(out).iterate_episodes()
+    labels = ep.infos["expert_action"]
+    n = len(ep)
+    assert labels.shape == (n + 1, 2) and np.array_equal(labels[0], labels[1])
+    # executed = clip(label + N(0, noise^2)): the unclipped differences have the noise's spread
+    diff = (ep.actions - labels[1:])[np.abs(ep.actions) < 1.0]
+    assert diff.size > 40
+    assert abs(np.std(diff) - noise) < 0.35 * noise and abs(np.mean(diff)) < 0.05
+    # the clean run of the same seed is another trajectory: the noise was executed
+    (clean,) = load_demos(dataset[0]).iterate_episodes(episode_indices=[0])
+    m = min(n, len(clean))
+    assert not np.array_equal(clean.observations[: m + 1], ep.observations[: m + 1])
+    # independent check: a fresh expert that sees the visited states in order (the recorded
+    # executed actions replayed) answers with exactly the recorded labels
+    env = gym.make("TunnelPark-v0", family="angled", difficulty=0.0)
+    expert = PlannerExpert(env)
+    obs, _ = env.reset(seed=10)
+    expert.reset()
+    for k in range(n):
+        assert np.array_equal(obs, ep.observations[k])
+        act, _ = expert.predict(obs, deterministic=True)
+        np.testing.assert_array_equal(np.asarray(act, np.float32), labels[k + 1].astype(np.float32))
+        obs, *_ = env.step(ep.actions[k])
+    # behaviour cloning reads the clean labels, not the executed actions
+    demos, summary = load_minari(out)
+    assert summary["labelled_by_expert_action"] == 1
+    np.testing.assert_array_equal(demos.actions, labels[1:].astype(np.float32))
+    # the same seed draws the same noise
+    again = generate("angled", 1, 10, tmp_path / "again", difficulty=0.0, noise=noise)
+    assert again["steps"] == report["steps"]
+    (ep2,) = load_demos(tmp_path / "again").iterate_episodes()
+    assert np.array_equal(ep2.actions, ep.actions)
+
+
+def test_noise_out_of_range_is_refused(tmp_path):
+    with pytest.raises(ValueError, match="noise must be a number in \\[0, 2\\], got -0.1"):
+        generate("angled", 1, 10, tmp_path / "x", noise=-0.1)
