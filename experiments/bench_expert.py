@@ -170,7 +170,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "attempts": dict(Counter(f"{a[0]}: {a[1]}" for r in rs for a in r["attempts"])),
             "attempt_ms": _attempt_ms([a for r in rs for a in r["attempts"]]),
             "certified_share": _share(
-                [x for r in rs for x in r["rungs"]], ("keep", "rejoin", "slow")
+                [x for r in rs for x in r["rungs"]], ("keep", "rejoin", "slow", "recover")
             ),
             "off_plan": _stats(by_kind.get("check", []) + by_kind.get("replan", [])),
             "recovered": sum(r["outcome"] == "success" for r in eligible),

@@ -59,6 +59,7 @@ __all__ = [
     "CoarsePath",
     "SearchResult",
     "DistanceField",
+    "CarChecker",
     "HybridAStar",
     "hybrid_astar",
 ]
@@ -439,7 +440,7 @@ _CHECK_CHUNK = 16  # shortcut candidates collision-checked together (one trial)
 _SPARSE_STEP = 0.5  # sample step of their pre-test [m]
 
 
-class _CarChecker:
+class CarChecker:
     """Collision test of the car rectangle (grown by ``margin``): pre-test, then exact."""
 
     def __init__(self, omap: ObstacleMap, field: DistanceField, vehicle: VehicleParams, margin):
@@ -827,10 +828,10 @@ class HybridAStar:
             first = bool(clear[1] < clear[0])
             order = [first, not first]
         ds = self._sample_step(margin)
-        checker = _CarChecker(self.omap, self.field, v, margin)
+        checker = CarChecker(self.omap, self.field, v, margin)
         trees: dict[bool, _Tree] = {}
 
-        def make_run(fg: bool, run_cfg: HybridAStarConfig, chk: _CarChecker, run_ds: float):
+        def make_run(fg: bool, run_cfg: HybridAStarConfig, chk: CarChecker, run_ds: float):
             root_clear = float(clear[1] if fg else clear[0])
             return self._run(
                 start, goal, fg, root_clear, chk.margin, run_ds, chk, deadline, t0, trees, run_cfg
@@ -871,7 +872,7 @@ class HybridAStar:
                             margin=min(cfg.margin, cfg.escape_margin),
                         )
                         e_margin = min(e_cfg.margin, 0.5 * float(clear.min()))
-                        e_chk = _CarChecker(self.omap, self.field, v, e_margin)
+                        e_chk = CarChecker(self.omap, self.field, v, e_margin)
                         escape = (make_run(fg, e_cfg, e_chk, self._sample_step(e_margin)), fg, True)
                     continue
                 total += n
@@ -1187,7 +1188,7 @@ class HybridAStar:
                     parent = len(nodes) - 1
 
     # ---------------------------------------------------------------- analytic expansion
-    def _staging(self, target: np.ndarray, checker: _CarChecker):
+    def _staging(self, target: np.ndarray, checker: CarChecker):
         """Targets of the connection: the target itself and collision-free poses straight
         ahead of or behind it (offset d along its heading, with a free straight to it)."""
         out = [(target.copy(), 0.0)]
@@ -1209,7 +1210,7 @@ class HybridAStar:
         self,
         node: _Node,
         stages,
-        checker: _CarChecker,
+        checker: CarChecker,
         ds: float,
         real_sign: int,
         bridge: bool = False,
@@ -1390,7 +1391,7 @@ class HybridAStar:
             return result
         if path.n_gear_changes > cfg.shortcut_max_cusps:
             return result
-        chk = _CarChecker(self.omap, self.field, self.vehicle, result.info["margin"])
+        chk = CarChecker(self.omap, self.field, self.vehicle, result.info["margin"])
         ds = result.info["sample_step"]
         budget = cfg.shortcut_evaluations
         gc0, len0 = path.n_gear_changes, path.length

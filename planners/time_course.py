@@ -146,16 +146,23 @@ class GridProfile:
     direction: int
 
     @classmethod
-    def build(cls, nodes, limit, a_max, t0=0.0, s0=0.0, direction=1) -> GridProfile:
+    def build(
+        cls, nodes, limit, a_max, t0=0.0, s0=0.0, direction=1, v_start=0.0, v_end=0.0
+    ) -> GridProfile:
         """``nodes`` (M+1,) increasing local travel from 0; ``limit`` (M+1,) the speed limit at
         each node (m/s). Forward pass (accelerate at ``a_max`` under the limit), backward pass
-        (brake at ``a_max``), zero speed at both ends."""
+        (brake at ``a_max``), speed ``v_start`` / ``v_end`` (m/s, default 0: rest to rest) at
+        the ends, or less where the limit or ``a_max`` does not allow them."""
         x = np.asarray(nodes, dtype=float)
         ds = np.diff(x)
         if x.ndim != 1 or len(x) < 2 or np.any(ds <= 0):
             raise ValueError("GridProfile nodes must be increasing, at least two")
+        for name, val in (("v_start", v_start), ("v_end", v_end)):
+            if not (math.isfinite(val) and val >= 0.0):
+                raise ValueError(f"GridProfile {name} must be a finite speed >= 0, got {val!r}")
         w = np.asarray(limit, dtype=float) ** 2
-        w[0] = w[-1] = 0.0
+        w[0] = min(w[0], v_start * v_start)
+        w[-1] = min(w[-1], v_end * v_end)
         # forward pass w_i = min_j<=i (w_j + 2 a (x_i - x_j)), backward likewise: running minima
         two_a = 2.0 * a_max
         w = two_a * x + np.minimum.accumulate(w - two_a * x)

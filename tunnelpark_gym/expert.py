@@ -84,6 +84,7 @@ from typing import Any
 import numpy as np
 
 from planners.geometry import ObstacleMap, verify_trajectory
+from planners.hybrid_astar import DistanceField
 from planners.kinematics import rk4_step
 from planners.optim import SolverSettings
 from planners.planner import PlannerConfig, plan
@@ -99,6 +100,7 @@ from planners.types import Configuration, PlanResult, PlanStatus, Scenario, Traj
 from planners.vehicle import VehicleParams
 
 from .env import integrate_control
+from .recovery import RecoveryConfig, recovery_shots
 
 __all__ = [
     "ExpertConfig",
@@ -121,9 +123,10 @@ FEEDBACK_MODES = ("lqr", "replan", "none")
 #: what a decision did: first plan of the episode, track the plan, track after predicting the
 #: closed loop from a deviated state, re-solve, or nothing (failed)
 DECISIONS = ("plan", "track", "check", "replan", "failed")
-REPLAN_RUNGS = ("keep", "rejoin", "slow", "window", "remaining", "full")
+REPLAN_RUNGS = ("keep", "rejoin", "slow", "recover", "window", "remaining", "full")
 #: the rungs that solve an OCP (a new plan from the car's state); ``keep``, ``rejoin`` and
-#: ``slow`` only certify the tracker's closed loop on (a re-timing of) the plan it has
+#: ``slow`` only certify the tracker's closed loop on (a re-timing of) the plan it has,
+#: ``recover`` on a stop and a Reeds-Shepp shot back onto the plan's path
 SOLVE_RUNGS = ("window", "remaining", "full")
 #: how a plan is laid on the env's grid (:func:`executable_reference`)
 REFERENCE_VARIANTS = ("smooth", "nodes")
@@ -225,6 +228,7 @@ class ExpertConfig:
     window_solver: SolverSettings = field(
         default_factory=lambda: SolverSettings(max_iter=100, time_limit=0.2)
     )
+    recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
     remaining_budget: float = 1.0
     full_budget: float = 3.0
     rejoin_span: float = 3.0
@@ -314,6 +318,8 @@ class ExpertConfig:
             raise ValueError(
                 f"{own}.window_tunnel must be a TunnelConfig, got {self.window_tunnel!r}"
             )
+        if not isinstance(self.recovery, RecoveryConfig):
+            raise ValueError(f"{own}.recovery must be a RecoveryConfig, got {self.recovery!r}")
         if not isinstance(self.window_solver, SolverSettings):
             raise ValueError(
                 f"{own}.window_solver must be SolverSettings, got {self.window_solver!r}"
@@ -487,6 +493,23 @@ class Reference:
         m = int(math.ceil(t_end / dt - 1e-9)) + max(1, int(math.ceil(config.hold / dt)))
         tau = np.arange(m + 1) * dt
         states = executable_reference(traj, tau, variant)
+        return cls.from_states(traj, t0, dt, states, vehicle, config, tunnels, source, variant)
+
+    @classmethod
+    def from_states(
+        cls,
+        traj: Trajectory,
+        t0: float,
+        dt: float,
+        states: np.ndarray,
+        vehicle: VehicleParams,
+        config: ExpertConfig,
+        tunnels: Sequence[Tunnel] = (),
+        source: str = "plan",
+        variant: str = "smooth",
+    ) -> Reference:
+        """A reference of given ``states`` (M+1, 5) at ``t0 + j dt`` (``traj``: what it draws
+        and what later re-solves start from), with the feed-forward and, for LQR, the gains."""
         # feed-forward: the controls that take v and phi from one reference step to the next
         controls = np.diff(states[:, 3:5], axis=0) / dt
         controls[:, 0] = np.clip(controls[:, 0], -vehicle.a_max, vehicle.a_max)
@@ -666,6 +689,7 @@ class _Tracker:
         self.config = config
         self.scenario: Scenario | None = None
         self.omap: ObstacleMap | None = None
+        self.field: DistanceField | None = None
         self.ref: Reference | None = None
         self.result: PlanResult | None = None
         self.failed = False
@@ -688,6 +712,7 @@ class _Tracker:
     def _new_episode(self, scen: Scenario, state: np.ndarray, t: float) -> None:
         self.scenario = scen
         self.omap = ObstacleMap(scen)
+        self.field = None  # the distance field of the recover rung's screening (built on use)
         self.ref = None
         self.result = None
         self.failed = False
@@ -1010,6 +1035,8 @@ class _Tracker:
                 out = self._rejoin(state, t)
             elif rung == "slow":
                 out = self._slow(state, t)
+            elif rung == "recover":
+                out = self._recover(state, t, tau)
             elif rung == "window":
                 out = self._window(state, t, u0)
             elif rung == "remaining":
@@ -1111,6 +1138,51 @@ class _Tracker:
                     self._adopt(cand, True)
                     return "ok"
         return "closed loop unsafe"
+
+    def _recover(self, state: np.ndarray, t: float, tau: float):
+        """Recover rung: stop, then a drivable Reeds-Shepp shot to the state the tracker aims
+        at at one of the plan's nodes (:func:`tunnelpark_gym.recovery.recovery_shots`, made for
+        the planning car), the plan's own reference after the joint; the first candidate whose
+        predicted closed loop parks clear is adopted."""
+        cfg = self.config
+        ref = self.ref
+        plan_traj = ref.trajectory
+        dt = self.base.dt
+        veh = self.base.vehicle
+        lo = max(0.0, tau - cfg.recovery.behind)
+        joints = np.append(plan_traj.t[plan_traj.t >= lo], plan_traj.duration)
+        joints = np.unique(joints)
+        joint_states = executable_reference(plan_traj, joints, ref.variant)
+        hold = max(1, int(math.ceil(cfg.hold / dt)))
+        tried = 0
+        if self.field is None:
+            self.field = DistanceField(self.scenario)
+        shots = recovery_shots(
+            state, plan_traj, joints, joint_states, self.omap,
+            cfg.planning_vehicle(veh), cfg.recovery, self.field,
+        )  # fmt: skip
+        for shot in shots:
+            tried += 1
+            head = shot.trajectory
+            t_head = head.duration
+            left = plan_traj.duration - shot.tau
+            m = int(math.ceil((t_head + left) / dt - 1e-9)) + hold
+            tj = np.arange(m + 1) * dt
+            inside = tj <= t_head
+            states = np.empty((m + 1, 5))
+            states[inside] = head.sample(tj[inside])[0]
+            states[~inside] = executable_reference(
+                plan_traj, shot.tau + tj[~inside] - t_head, ref.variant
+            )
+            states[:, 2] = np.unwrap(states[:, 2])
+            new = Reference.from_states(
+                _join(head, plan_traj, shot.tau), t, dt, states, veh, cfg, (), "recover",
+                ref.variant,
+            )  # fmt: skip
+            if self.predict_execution(new, state, t, clearance=False)[0]:
+                self._adopt(new, True)
+                return "ok"
+        return "closed loop unsafe" if tried else "no drivable shot"
 
     def _window(self, state, t, u0):
         """Window rung: rejoin the plan at its node about ``window`` s ahead (or at the goal,
