@@ -22,7 +22,7 @@ predict_execution`): the explicit-Euler plan that the planner verified is not ex
 can drive (its node headings lead the smooth path's tangent by half an element's turn, which
 turns the front corners by up to ~0.1 m at the plan's clearances of a few cm). When neither
 reference variant stays clear, the plan is optimised again on twice the elements with
-``retry_margin`` of clearance (:attr:`ExpertConfig.retry_planner`), from the first plan's own
+each of ``retry_margins`` of clearance (:meth:`ExpertConfig.retry_planner_for`), from the first plan's own
 coarse stage (its hybrid A* path is not searched again).
 
 Off the plan (a disturbance, or a DAgger query from the learner's state): when the deviation
@@ -38,20 +38,25 @@ has it (``certified_tolerance``) nothing is checked or re-solved, however far fr
 2. **rejoin**: the same reference re-timed by whole control periods so that the tracker aims at
    one of the reference steps nearest the car (:meth:`_Tracker.rejoin_steps`; the arrays and
    LQR gains are shared, a few ms per candidate);
-3. **slow**: the plan's path from a little before the car on, driven slower
+3. **recover**: brake to rest, then a drivable Reeds-Shepp shot back to a state of the
+   reference, which is followed from there (:mod:`tunnelpark_gym.recovery`; for the states
+   from which the plan has no continuation, e.g. pushed at speed into a turn at full lock:
+   the answer needs a new gear sequence, found here without a search or an optimiser, the
+   reference's own tail, gains and cost-to-go reused; ~30-60 ms);
+4. **slow**: the plan's path from a little before the car on, driven slower
    (:func:`time_scaled` by each of ``slow_factors``: the same verified path, more time for the
    steering to catch up; a new reference and gains, ~5 ms each);
-4. **window**: a small OCP (20 or 40 elements, its own cached solvers, elements no longer than
+5. **window**: a small OCP (20 or 40 elements, its own cached solvers, elements no longer than
    the plan's own) from the current state to the plan's node ``window`` s ahead (its five
    states fixed there), warm-started from the plan's nodes spliced onto the state (where
    their tunnel cannot be grown: from the predicted closed loop), tunnels re-grown around that
    guess; the rest of the plan is kept;
-5. **remaining**: :func:`planners.tunnel_planner.optimise` from the current state to the goal
+6. **remaining**: :func:`planners.tunnel_planner.optimise` from the current state to the goal
    on the remaining plan spliced onto the current state (tunnels re-grown, the optimiser's
    recovery ladder, no refinement);
-6. **full**: :func:`planners.planner.plan` from the current state (hybrid A* again).
+7. **full**: :func:`planners.planner.plan` from the current state (hybrid A* again).
 
-The first three need no optimiser; :meth:`PlannerExpert.replan` (an explicit re-solve) uses the
+The first four need no optimiser; :meth:`PlannerExpert.replan` (an explicit re-solve) uses the
 last three by default.
 
 When every rung fails the expert keeps tracking its old plan, counts a re-solve failure and
@@ -100,7 +105,7 @@ from planners.types import Configuration, PlanResult, PlanStatus, Scenario, Traj
 from planners.vehicle import VehicleParams
 
 from .env import integrate_control
-from .recovery import RecoveryConfig, recovery_shots
+from .recovery import RecoveryConfig, joint_steps, recovery_shots
 
 __all__ = [
     "ExpertConfig",
@@ -123,10 +128,10 @@ FEEDBACK_MODES = ("lqr", "replan", "none")
 #: what a decision did: first plan of the episode, track the plan, track after predicting the
 #: closed loop from a deviated state, re-solve, or nothing (failed)
 DECISIONS = ("plan", "track", "check", "replan", "failed")
-REPLAN_RUNGS = ("keep", "rejoin", "slow", "recover", "window", "remaining", "full")
+REPLAN_RUNGS = ("keep", "rejoin", "recover", "slow", "window", "remaining", "full")
 #: the rungs that solve an OCP (a new plan from the car's state); ``keep``, ``rejoin`` and
 #: ``slow`` only certify the tracker's closed loop on (a re-timing of) the plan it has,
-#: ``recover`` on a stop and a Reeds-Shepp shot back onto the plan's path
+#: ``recover`` on a stop and a Reeds-Shepp shot back onto it
 SOLVE_RUNGS = ("window", "remaining", "full")
 #: how a plan is laid on the env's grid (:func:`executable_reference`)
 REFERENCE_VARIANTS = ("smooth", "nodes")
@@ -176,6 +181,9 @@ class ExpertConfig:
     + 1), ``window_solver`` (its own cached solvers; fatrop is bounded by ``max_iter``).
     ``remaining_budget`` / ``full_budget`` (s): time limits of the other rungs.
 
+    ``recovery``: the settings of the recover rung (:class:`tunnelpark_gym.recovery.
+    RecoveryConfig`).
+
     Certified rungs (no OCP): ``keep`` accepts the current plan when the tracker's predicted
     closed loop from the car's state parks clear of everything; ``rejoin`` re-times the plan so
     that the tracker aims at one of its ``rejoin_candidates`` reference steps nearest the car
@@ -198,8 +206,9 @@ class ExpertConfig:
     tracker's closed loop on it is rolled out with the env's integrator and checked exactly
     (``check_execution``; car rectangle at <= ``check_step`` m of travel): the first of the
     ``references`` variants (:data:`REFERENCE_VARIANTS`) that stays clear and parks is kept;
-    if none does, the first plan of an episode is made again on twice the elements
-    (``dense_retry``, :attr:`retry_planner`), and a re-solve goes on to its next rung.
+    if none does, the first plan of an episode is made again on twice the elements with each of
+    ``retry_margins`` (m) of clearance in turn (``dense_retry``, :meth:`retry_planner_for`),
+    and a re-solve goes on to its next rung.
     """
 
     planner: PlannerConfig = field(default_factory=PlannerConfig)
@@ -245,7 +254,7 @@ class ExpertConfig:
     check_heading: float = 0.03
     check_growth: float = 1.5
     dense_retry: bool = True
-    retry_margin: float = 0.03
+    retry_margins: tuple[float, ...] = (0.03, 0.06)
 
     def __post_init__(self) -> None:
         own = "ExpertConfig"
@@ -274,7 +283,6 @@ class ExpertConfig:
             "check_position",
             "check_heading",
             "check_growth",
-            "retry_margin",
             "remaining_budget",
             "full_budget",
             "rejoin_span",
@@ -348,8 +356,13 @@ class ExpertConfig:
 
     @property
     def retry_planner(self) -> PlannerConfig:
-        """The planner settings of the dense retry: twice the elements and boxes, and
-        ``retry_margin`` (m) of clearance in the tunnels and in the exact check."""
+        """The planner settings of the first dense retry (:meth:`retry_planner_for` the first
+        of ``retry_margins``)."""
+        return self.retry_planner_for(self.retry_margins[0])
+
+    def retry_planner_for(self, margin: float) -> PlannerConfig:
+        """The planner settings of a dense retry: twice the elements and boxes, and ``margin``
+        (m) of clearance in the tunnels and in the exact check."""
         opt = self.optimiser
         return self.planner.with_(
             optimiser=opt.with_(
@@ -357,9 +370,9 @@ class ExpertConfig:
                 tunnel=replace(
                     opt.tunnel,
                     n_boxes=2 * (opt.tunnel.n_boxes - 1) + 1,
-                    margin=opt.tunnel.margin + self.retry_margin,
+                    margin=opt.tunnel.margin + margin,
                 ),
-                verify_margin=opt.verify_margin + self.retry_margin,
+                verify_margin=opt.verify_margin + margin,
             )
         )
 
@@ -414,17 +427,28 @@ def linearise(
     return jac[:, :, :5], jac[:, :, 5:]
 
 
-def lqr_gains(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, Qf: np.ndarray):
+def lqr_gains(
+    A: np.ndarray,
+    B: np.ndarray,
+    Q: np.ndarray,
+    R: np.ndarray,
+    Qf: np.ndarray,
+    return_cost: bool = False,
+):
     """Finite-horizon discrete LQR: gains K (M, m, n) of ``u_k = -K_k e_k``.
 
     Minimises ``sum_k (e_k' Q e_k + du_k' R du_k) + e_M' Qf e_M`` subject to
     ``e_{k+1} = A_k e_k + B_k du_k`` by the backward Riccati recursion
-    ``K_k = (R + B'PB)^-1 B'PA``, ``P <- Q + A'P(A - B K_k)``.
+    ``K_k = (R + B'PB)^-1 B'PA``, ``P <- Q + A'P(A - B K_k)``. With ``return_cost`` also the
+    cost-to-go matrices P (M+1, n, n) (``P_M = Qf``).
     """
     m = A.shape[0]
     nu = B.shape[2]
     K = np.empty((m, nu, A.shape[1]))
     P = np.array(Qf, float)
+    costs = np.empty((m + 1, *P.shape)) if return_cost else None
+    if return_cost:
+        costs[m] = P
     at = np.transpose(A, (0, 2, 1))
     bt = np.transpose(B, (0, 2, 1))
     for k in range(m - 1, -1, -1):
@@ -439,7 +463,9 @@ def lqr_gains(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, Qf: np
         K[k] = gain
         P = Q + at[k] @ (P @ (A[k] - B[k] @ gain))
         P = 0.5 * (P + P.T)
-    return K
+        if return_cost:
+            costs[k] = P
+    return (K, costs) if return_cost else K
 
 
 # ------------------------------------------------------------------------------ the reference
@@ -452,7 +478,9 @@ class Reference:
     ``t0 + j dt`` (:func:`executable_reference` of ``variant``; the goal state after t_f,
     heading unwrapped); ``controls`` (M, 2): the feed-forward [a, omega] from step j to j+1
     (0 after t_f); ``gains`` (M, 2, 5) LQR gains or None; ``tunnels`` drawn as an overlay;
-    ``source``: which call made it ("plan", "plan (dense)", a rung name).
+    ``source``: which call made it ("plan", "plan (dense)", a rung name); ``cost_to_go``
+    (M+1, 5, 5): the LQR's Riccati matrices (None without LQR), so that a reference that ends
+    in this one can reuse its tail (:meth:`from_states` with ``tail``).
     """
 
     trajectory: Trajectory
@@ -464,6 +492,7 @@ class Reference:
     tunnels: tuple[Tunnel, ...]
     source: str
     variant: str = "smooth"
+    cost_to_go: np.ndarray | None = None
 
     @property
     def n_steps(self) -> int:
@@ -507,16 +536,24 @@ class Reference:
         tunnels: Sequence[Tunnel] = (),
         source: str = "plan",
         variant: str = "smooth",
+        tail: tuple[Reference, int] | None = None,
     ) -> Reference:
         """A reference of given ``states`` (M+1, 5) at ``t0 + j dt`` (``traj``: what it draws
-        and what later re-solves start from), with the feed-forward and, for LQR, the gains."""
+        and what later re-solves start from), with the feed-forward and, for LQR, the gains.
+
+        ``tail = (ref, j)``: the reference goes on as ``ref`` from its step ``j`` (on the same
+        grid): ``states`` is then only the head, its last state ``ref.states[j]``; the tail's
+        states, controls, gains and cost-to-go are ``ref``'s own, and the head's gains come from
+        the Riccati recursion started at ``ref``'s cost-to-go at step ``j`` (the same gains a
+        recursion over the whole reference gives)."""
+        states = np.asarray(states, float)
         # feed-forward: the controls that take v and phi from one reference step to the next
         controls = np.diff(states[:, 3:5], axis=0) / dt
         controls[:, 0] = np.clip(controls[:, 0], -vehicle.a_max, vehicle.a_max)
         controls[:, 1] = np.clip(controls[:, 1], -vehicle.omega_max, vehicle.omega_max)
-        gains = None
-        if config.feedback == "lqr":
-            A, B = linearise(states[:-1], controls, dt, vehicle.wheelbase)
+        gains = costs = None
+        lqr = config.feedback == "lqr"
+        if lqr:
             Q = np.diag(
                 [
                     config.q_position,
@@ -529,10 +566,26 @@ class Reference:
             R = np.diag(
                 [config.r_accel / vehicle.a_max**2, config.r_steer_rate / vehicle.omega_max**2]
             )
-            gains = lqr_gains(A, B, Q, R, config.terminal_factor * Q)
+        if tail is not None:
+            old, j = tail
+            if old.cost_to_go is None and lqr:
+                raise ValueError("from_states: the tail reference has no cost-to-go")
+            head_states = states
+            states = np.concatenate([head_states[:-1], old.states[j:]])
+            controls = np.concatenate([controls, old.controls[j:]])
+            if lqr:
+                A, B = linearise(head_states[:-1], controls[: len(head_states) - 1], dt,
+                                 vehicle.wheelbase)  # fmt: skip
+                g, c = lqr_gains(A, B, Q, R, old.cost_to_go[j], return_cost=True)
+                gains = np.concatenate([g, old.gains[j:]])
+                costs = np.concatenate([c[:-1], old.cost_to_go[j:]])
+        elif lqr:
+            A, B = linearise(states[:-1], controls, dt, vehicle.wheelbase)
+            gains, costs = lqr_gains(A, B, Q, R, config.terminal_factor * Q, return_cost=True)
         return cls(
-            traj, float(t0), float(dt), states, controls, gains, tuple(tunnels), source, variant
-        )
+            traj, float(t0), float(dt), states, controls, gains, tuple(tunnels), source, variant,
+            costs,
+        )  # fmt: skip
 
 
 def executable_reference(
@@ -679,6 +732,17 @@ def _join(first: Trajectory, rest: Trajectory, tau: float) -> Trajectory:
     return Trajectory(t[ok], states[ok], controls[ok])
 
 
+def _held(traj: Trajectory, at: float, pad: float) -> Trajectory:
+    """``traj`` with its state at time ``at`` (a node, the car at rest) held ``pad`` s longer."""
+    if pad <= 1e-9:
+        return traj
+    k = int(np.searchsorted(traj.t, at - 1e-9))
+    t = np.concatenate([traj.t[: k + 1], [traj.t[k] + pad], traj.t[k + 1 :] + pad])
+    states = np.concatenate([traj.states[: k + 1], traj.states[k : k + 1], traj.states[k + 1 :]])
+    controls = np.concatenate([traj.controls[:k], [[0.0, 0.0]], traj.controls[k:]])
+    return Trajectory(t, states, controls)
+
+
 # ------------------------------------------------------------------------------ one env
 class _Tracker:
     """The expert's per-env state: the current reference, its episode and counters."""
@@ -736,24 +800,27 @@ class _Tracker:
         if best is not None and cfg.dense_retry:
             # the closed loop would not stay clear of this plan: plan again on twice the elements
             # (the Euler chords' headings then differ half as much from the smooth car's) and
-            # with retry_margin of clearance in the tunnels and the exact check
-            res2 = self._dense_retry(task, res)
-            if res2.success:
-                best2 = self._commit(res2.trajectory, t, res2.tunnels, "plan (dense)", state)
-                if best2 is None:
-                    self.result = res2
-                    return
+            # with each of retry_margins of clearance in the tunnels and the exact check
+            for margin in cfg.retry_margins:
+                res2 = self._dense_retry(task, res, margin)
+                if res2.success:
+                    best2 = self._commit(res2.trajectory, t, res2.tunnels, "plan (dense)", state)
+                    if best2 is None:
+                        self.result = res2
+                        return
         if best is not None:  # nothing better: track it and say so
             self._adopt(best)
 
-    def _dense_retry(self, task: Scenario, res: PlanResult) -> PlanResult:
-        """The plan again with :attr:`ExpertConfig.retry_planner`'s optimiser (twice the
-        elements, ``retry_margin`` of clearance) from the first plan's own coarse stage (the
+    def _dense_retry(
+        self, task: Scenario, res: PlanResult, margin: float | None = None
+    ) -> PlanResult:
+        """The plan again with :meth:`ExpertConfig.retry_planner_for`'s optimiser (twice the
+        elements, ``margin`` of clearance, default the first of ``retry_margins``) from the first plan's own coarse stage (the
         hybrid A* search is deterministic: the same task gives the same Traj_P, so it is not run
         again), with the planner's whole time budget of its own (as a second plan() call would
         have). Returns a PlanResult whose times add up both calls."""
         cfg = self.config
-        dense = cfg.retry_planner
+        dense = cfg.retry_planner_for(cfg.retry_margins[0] if margin is None else margin)
         if res.coarse is None:
             return plan(task, cfg.planning_vehicle(self.base.vehicle), dense, stage="full")
         t0 = time.perf_counter()
@@ -1036,7 +1103,7 @@ class _Tracker:
             elif rung == "slow":
                 out = self._slow(state, t)
             elif rung == "recover":
-                out = self._recover(state, t, tau)
+                out = self._recover(state, t)
             elif rung == "window":
                 out = self._window(state, t, u0)
             elif rung == "remaining":
@@ -1139,45 +1206,43 @@ class _Tracker:
                     return "ok"
         return "closed loop unsafe"
 
-    def _recover(self, state: np.ndarray, t: float, tau: float):
-        """Recover rung: stop, then a drivable Reeds-Shepp shot to the state the tracker aims
-        at at one of the plan's nodes (:func:`tunnelpark_gym.recovery.recovery_shots`, made for
-        the planning car), the plan's own reference after the joint; the first candidate whose
-        predicted closed loop parks clear is adopted."""
+    def _recover(self, state: np.ndarray, t: float):
+        """Recover rung: stop, then a drivable Reeds-Shepp shot to the state of the current
+        reference at one of its steps (:func:`tunnelpark_gym.recovery.recovery_shots`, made for
+        the planning car), the reference itself from there on (its states, controls, gains and
+        cost-to-go; the stop is held a fraction of a period so that the shot ends on the
+        reference's grid); the first candidate whose predicted closed loop parks clear is
+        adopted."""
         cfg = self.config
+        rcfg = cfg.recovery
         ref = self.ref
-        plan_traj = ref.trajectory
         dt = self.base.dt
         veh = self.base.vehicle
-        lo = max(0.0, tau - cfg.recovery.behind)
-        joints = np.append(plan_traj.t[plan_traj.t >= lo], plan_traj.duration)
-        joints = np.unique(joints)
-        joint_states = executable_reference(plan_traj, joints, ref.variant)
-        hold = max(1, int(math.ceil(cfg.hold / dt)))
-        tried = 0
+        j_now = ref.index(t)
+        steps = joint_steps(ref.states, j_now - int(round(rcfg.behind / dt)), rcfg.joint_spacing)
+        travel = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(ref.states[:, :2], axis=0).T))])
+        rest = travel[steps[-1]] - travel[steps]
         if self.field is None:
             self.field = DistanceField(self.scenario)
+        tried = 0
         shots = recovery_shots(
-            state, plan_traj, joints, joint_states, self.omap,
-            cfg.planning_vehicle(veh), cfg.recovery, self.field,
-        )  # fmt: skip
+            state, ref.states[steps], rest, self.omap, cfg.planning_vehicle(veh), rcfg, self.field
+        )
         for shot in shots:
             tried += 1
             head = shot.trajectory
-            t_head = head.duration
-            left = plan_traj.duration - shot.tau
-            m = int(math.ceil((t_head + left) / dt - 1e-9)) + hold
-            tj = np.arange(m + 1) * dt
-            inside = tj <= t_head
-            states = np.empty((m + 1, 5))
-            states[inside] = head.sample(tj[inside])[0]
-            states[~inside] = executable_reference(
-                plan_traj, shot.tau + tj[~inside] - t_head, ref.variant
-            )
-            states[:, 2] = np.unwrap(states[:, 2])
+            n_head = int(math.ceil(head.duration / dt - 1e-9))
+            pad = n_head * dt - head.duration  # held at rest after the stop
+            tj = np.arange(n_head + 1) * dt
+            tj = np.where(tj <= shot.t_stop, tj, np.maximum(tj - pad, shot.t_stop))
+            head_states = head.sample(tj)[0]
+            j = int(steps[shot.joint])
+            turns = round((ref.states[j, 2] - head_states[-1, 2]) / (2.0 * math.pi))
+            head_states[:, 2] += 2.0 * math.pi * turns  # on the reference's branch
+            head_states[-1] = ref.states[j]
             new = Reference.from_states(
-                _join(head, plan_traj, shot.tau), t, dt, states, veh, cfg, (), "recover",
-                ref.variant,
+                _join(_held(head, shot.t_stop, pad), ref.trajectory, j * dt), t, dt, head_states,
+                veh, cfg, (), "recover", ref.variant, tail=(ref, j),
             )  # fmt: skip
             if self.predict_execution(new, state, t, clearance=False)[0]:
                 self._adopt(new, True)

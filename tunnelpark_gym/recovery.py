@@ -1,4 +1,4 @@
-"""Recovery manoeuvres of the planner expert: stop, then a steered shot back onto the plan.
+"""Recovery manoeuvres of the planner expert: stop, then a drivable shot back onto the plan.
 
 A push can leave the car where its plan has no continuation: moving at 3 m/s in a turn at
 full lock, say, with the steering rate bounded by Omega_max, the turn the plan makes next is out
@@ -11,25 +11,30 @@ optimiser, from the plan the expert already has:
    :func:`brake_to_rest`, integrated with the env's own step). A stop whose sweep touches an
    obstacle is dropped.
 2. **Words.** From each stop pose, every Reeds-Shepp word (:func:`planners.reeds_shepp.rs_batch`,
-   turning radius at ``steer_fraction`` of Phi_max) to the state the tracker aims at at each of
-   the plan's nodes from ``behind`` s before the car's nearest plan time to the goal. Ranked by
-   length plus ``gear_change_cost`` per gear change plus the plan's travel left after the
-   joint; a word that joins a moving plan in the other gear, or has a stretch shorter than
-   ``min_stretch`` next to a gear change, is dropped. The best are screened in chunks against
-   the obstacles with the exact car rectangle grown by ``screen_margin``.
-3. **Drivable shot.** A Reeds-Shepp word has curvature jumps; a car does not. The word's steer
-   is ramped at ``steer_slope`` rad per metre of travel (centred on each segment joint; from
-   the stop's steer at the start; to the plan's steer at the joint, slowly enough that the
-   joint's speed keeps ``|omega| <= Omega_max``), the poses are integrated from that steer
-   (eq. 1 in the travel), and the segment lengths are corrected by Gauss-Newton until the shot
-   ends exactly at the joint's pose (:func:`drivable_shot`). Its speed is the minimum-time
-   profile under ``v_max``, ``a_max`` and ``|v| <= Omega_max / |d phi / ds|``
-   (:class:`planners.time_course.GridProfile`), from rest, stopping at its gear changes and
-   reaching the plan's speed at the joint. The smoothed shot is checked exactly with ``margin``.
+   turning radius at ``steer_fraction`` of Phi_max) to the reference's state at each of its
+   joints (:func:`joint_steps`: steps from ``behind`` s before the car's step on, about
+   ``joint_spacing`` m apart, every gear change and the goal). Ranked by length plus
+   ``gear_change_cost`` per gear change plus the reference's travel left after the joint; only
+   the best ``words_per_joint`` per stop and joint are kept, and a word that joins a moving
+   reference in the other gear, has a stretch shorter than ``min_stretch`` next to a gear
+   change, cannot reach the joint's speed or has no room for the steer ramp to the joint's
+   steer is dropped. The rest are screened in chunks, best first, against the obstacles with
+   the car rectangle grown by ``screen_margin`` (a distance-field pre-test, then exact).
+3. **Drivable shot.** A Reeds-Shepp word has curvature jumps; a car does not. The steer turns
+   at standstill at the start, at every gear change and at a joint at rest; where the gear
+   stays, it ramps at ``steer_slope`` rad per metre of travel centred on the segment joint (the
+   time such a ramp takes, Delta phi / Omega_max, does not depend on the slope; a steep one
+   keeps the path close to the word); a moving joint is reached with a ramp to its steer at
+   ``Omega_max / speed``. The poses are integrated from that steer (eq. 1 in the travel) and the
+   segment lengths corrected by damped Gauss-Newton until the shot ends exactly at the joint's
+   pose (:func:`drivable_shot`). Its speed is the minimum-time profile under ``v_max``,
+   ``a_max`` and ``|v| <= Omega_max / |d phi / ds|`` (:class:`planners.time_course.GridProfile`)
+   from rest, stopping at its gear changes and reaching the joint's speed (:func:`_timed`). The
+   shot is checked exactly with ``margin``.
 
 :func:`recovery_shots` yields the candidates best first as :class:`Shot` (the stop and the shot
-as one trajectory, and the plan time of the joint); the expert lays the plan after the joint
-behind it and certifies the whole by its predicted closed loop. Units: metres, seconds, radians.
+as one trajectory, and the joint it ends at); the expert follows its own reference after the
+joint and certifies the whole by its predicted closed loop. Units: metres, seconds, radians.
 """
 
 from __future__ import annotations
@@ -49,7 +54,14 @@ from planners.vehicle import VehicleParams
 
 from .env import integrate_control
 
-__all__ = ["RecoveryConfig", "Shot", "brake_to_rest", "drivable_shot", "recovery_shots"]
+__all__ = [
+    "RecoveryConfig",
+    "Shot",
+    "brake_to_rest",
+    "drivable_shot",
+    "joint_steps",
+    "recovery_shots",
+]
 
 
 @dataclass(frozen=True)
@@ -59,10 +71,12 @@ class RecoveryConfig:
     ``screen_margin`` / ``margin`` (m): clearance kept by the Reeds-Shepp words in the
     screening and by the drivable shot in its exact check (the closed loop that follows is
     checked without margin); ``behind`` (s): how far back along the plan from the car's
-    nearest plan time the joints start; ``steer_fraction``: the words' turning radius is that
+    nearest plan time the joints start, ``joint_spacing`` (m of the plan's travel) between them
+    (:func:`plan_joints`); ``steer_fraction``: the words' turning radius is that
     of ``steer_fraction * Phi_max``; ``steer_slope`` (rad/m): the steer ramps of the shot;
     ``gear_change_cost`` (m) per gear change in the ranking; ``min_stretch`` (m): shortest
-    stretch next to a gear change; ``chunk``: words screened in one exact call, at most
+    stretch next to a gear change; ``words_per_joint``: the best words kept per stop and joint;
+    ``chunk``: words screened in one exact call, at most
     ``max_screened`` in all; ``tries``: shots handed on (each certified by the caller);
     ``step`` (m): integration step of the shot; ``screen_step`` (m): sampling of the words in
     the screening; ``brake_step`` / ``sample_dt`` (s): sampling of
@@ -72,13 +86,15 @@ class RecoveryConfig:
     screen_margin: float = 0.05
     margin: float = 0.03
     behind: float = 1.0
+    joint_spacing: float = 0.7
     steer_fraction: float = 0.9
-    steer_slope: float = 1.0
+    steer_slope: float = 4.0
     gear_change_cost: float = 2.0
     min_stretch: float = 0.3
-    chunk: int = 48
+    words_per_joint: int = 4
+    chunk: int = 96
     max_screened: int = 2000
-    tries: int = 3
+    tries: int = 2
     step: float = 0.02
     screen_step: float = 0.1
     brake_step: float = 0.02
@@ -89,7 +105,14 @@ class RecoveryConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"RecoveryConfig.{name} must be a number >= 0, got {v!r}")
-        for name in ("steer_slope", "step", "screen_step", "brake_step", "sample_dt"):
+        for name in (
+            "joint_spacing",
+            "steer_slope",
+            "step",
+            "screen_step",
+            "brake_step",
+            "sample_dt",
+        ):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"RecoveryConfig.{name} must be a positive number, got {v!r}")
@@ -97,7 +120,7 @@ class RecoveryConfig:
             raise ValueError(
                 f"RecoveryConfig.steer_fraction must be in (0, 1], got {self.steer_fraction!r}"
             )
-        for name in ("chunk", "max_screened", "tries"):
+        for name in ("words_per_joint", "chunk", "max_screened", "tries"):
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
                 raise ValueError(f"RecoveryConfig.{name} must be an integer >= 1, got {v!r}")
@@ -105,12 +128,14 @@ class RecoveryConfig:
 
 @dataclass(frozen=True, eq=False)
 class Shot:
-    """A recovery candidate: ``trajectory`` from the car's state (time 0) through the stop and
-    the shot to the plan's state at plan time ``tau``; ``word`` the Reeds-Shepp word it came
-    from (e.g. ``"L-S-R+"``); ``rank``: its place in the ranking of all words (0: the best)."""
+    """A recovery candidate: ``trajectory`` from the car's state (time 0) through the stop
+    (at rest from ``t_stop`` s on) and the shot to the state of joint number ``joint``;
+    ``word``: the Reeds-Shepp word it came from and the stop's number (e.g. ``"L-S-R+@0"``);
+    ``rank``: its place in the ranking of all words (0: the best)."""
 
     trajectory: Trajectory
-    tau: float
+    t_stop: float
+    joint: int
     word: str
     rank: int = 0
 
@@ -143,15 +168,15 @@ def brake_to_rest(
 
 
 # ------------------------------------------------------------------------------ the shot
-def _steer_knots(lengths, held, phi_end, slope, end_slope, moving_end):
+def _ramps(lengths, held, phi_end, slope, end_slope, moving_end):
     """The shot's steer along segments of signed ``lengths`` with the ``held`` steer each, as
-    knots (s, phi) per segment in the shot's travel: ramps at ``slope`` (rad/m) centred on the
+    ramps per segment (n, 4): [steer at its start, length of the ramp in from it, steer at its
+    end, length of the ramp out to it] (m, rad). Ramps at ``slope`` (rad/m) centred on the
     joints where the gear stays (cut to half of either neighbouring segment: steeper, the time
-    course slows down for them), none at gear changes, the start and a joint at rest (there the
-    steer turns at standstill); for a moving joint (``moving_end``) a ramp to ``phi_end`` at
-    ``end_slope`` closing the last segment. None where the ramps do not fit."""
+    course slows down for them), none at gear changes, at the start or at a joint at rest (the
+    steer turns at standstill there); for a moving joint (``moving_end``) a ramp to ``phi_end``
+    at ``end_slope`` closing the last segment. None where the ramps do not fit."""
     a = np.abs(lengths)
-    b = np.concatenate([[0.0], np.cumsum(a)])
     n = len(a)
     gear = np.sign(lengths)
     half = np.zeros(n + 1)
@@ -163,44 +188,54 @@ def _steer_knots(lengths, held, phi_end, slope, end_slope, moving_end):
     tail = abs(phi_end - held[-1]) / end_slope if moving_end else 0.0
     if tail > a[-1] - half[n - 1] + 1e-12:
         return None
-    out = []
+    out = np.empty((n, 4))
     for i in range(n):
-        ks, kp = [b[i]], [0.5 * (held[i - 1] + held[i]) if half[i] > 0 else held[i]]
-        if half[i] > 0:
-            ks.append(b[i] + half[i])
-            kp.append(held[i])
-        right = half[i + 1] if i < n - 1 else tail
-        ks.append(b[i + 1] - right)
-        kp.append(held[i])
-        if right > 0:
-            ks.append(b[i + 1])
-            kp.append(0.5 * (held[i] + held[i + 1]) if i < n - 1 else phi_end)
-        out.append((np.array(ks), np.array(kp)))
+        h_in = half[i]
+        p_a = 0.5 * (held[i - 1] + held[i]) if h_in > 0 else held[i]
+        if i < n - 1:
+            h_out = half[i + 1]
+            p_b = 0.5 * (held[i] + held[i + 1]) if h_out > 0 else held[i]
+        else:
+            h_out = tail
+            p_b = phi_end if tail > 0 else held[i]
+        out[i] = (p_a, h_in, p_b, h_out)
     return out
 
 
-def _drive(start, lengths, knots, cells, wheelbase):
-    """Integrate eq. (1) in the travel, segment by segment on ``cells`` equal cells each (fixed
-    counts keep the end pose smooth in the lengths). Returns per segment (poses (m+1, 3),
-    steer (m+1,), travel (m+1,)); consecutive segments share their joint pose."""
-    pose = np.asarray(start, float)
-    s0 = 0.0
+def _drive(start, lengths, ramps, held, cells, wheelbase, full=False):
+    """Integrate eq. (1) in the travel for a batch of B shots of one word: signed ``lengths``
+    (B, n), their :func:`_ramps` (B, n, 4), segment by segment on ``cells`` equal cells each
+    (fixed counts keep the end pose smooth in the lengths). Returns the end poses (B, 3), or
+    with ``full`` per segment of the first shot (poses (m+1, 3), steer (m+1,), travel (m+1,);
+    consecutive segments share their joint pose)."""
+    lengths = np.atleast_2d(lengths)
+    bsz = lengths.shape[0]
+    pose = np.broadcast_to(np.asarray(start, float), (bsz, 3)).copy()
+    s0 = np.zeros(bsz)
     out = []
-    for ln, (ks, kp), m in zip(lengths, knots, cells, strict=True):
-        g = 1.0 if ln > 0 else -1.0
-        s = s0 + np.linspace(0.0, abs(ln), m + 1)
-        phi = np.interp(s, ks, kp)
+    for i, m in enumerate(cells):
+        ln = lengths[:, i : i + 1]
+        g = np.sign(ln)
+        a = np.abs(ln)
+        loc = a * np.linspace(0.0, 1.0, m + 1)[None, :]  # (B, m+1)
+        p_a, h_in, p_b, h_out = (ramps[:, i, k : k + 1] for k in range(4))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r_in = np.where(h_in > 0, np.maximum(0.0, 1.0 - loc / h_in), 0.0)
+            r_out = np.where(h_out > 0, np.maximum(0.0, 1.0 - (a - loc) / h_out), 0.0)
+        phi = held[i] + (p_a - held[i]) * r_in + (p_b - held[i]) * r_out
         kappa = np.tan(phi) / wheelbase
-        ds = np.diff(s)
-        th = pose[2] + np.concatenate([[0.0], np.cumsum(g * 0.5 * (kappa[1:] + kappa[:-1]) * ds)])
-        th_mid = 0.5 * (th[1:] + th[:-1])  # exact for a heading linear over the cell to O(ds^3)
-        x = pose[0] + np.concatenate([[0.0], np.cumsum(g * ds * np.cos(th_mid))])
-        y = pose[1] + np.concatenate([[0.0], np.cumsum(g * ds * np.sin(th_mid))])
-        poses = np.stack([x, y, th], -1)
-        out.append((poses, phi, s))
-        pose = poses[-1]
-        s0 = float(s[-1])
-    return out
+        ds = a / m
+        dth = g * 0.5 * (kappa[:, 1:] + kappa[:, :-1]) * ds
+        th = pose[:, 2:3] + np.concatenate([np.zeros((bsz, 1)), np.cumsum(dth, axis=1)], 1)
+        th_mid = 0.5 * (th[:, 1:] + th[:, :-1])  # exact for a linear heading to O(ds^3)
+        zero = np.zeros((bsz, 1))
+        x = pose[:, 0:1] + np.concatenate([zero, np.cumsum(g * ds * np.cos(th_mid), 1)], 1)
+        y = pose[:, 1:2] + np.concatenate([zero, np.cumsum(g * ds * np.sin(th_mid), 1)], 1)
+        if full:
+            out.append((np.stack([x[0], y[0], th[0]], -1), phi[0], s0[0] + loc[0]))
+        pose = np.stack([x[:, -1], y[:, -1], th[:, -1]], -1)
+        s0 = s0 + a[:, 0]
+    return out if full else pose
 
 
 def drivable_shot(
@@ -212,60 +247,57 @@ def drivable_shot(
     phi_arc: float,
     phi_end: float,
     v_end: float,
-    steer_slope: float = 1.0,
+    steer_slope: float = 4.0,
     step: float = 0.02,
-    iterations: int = 10,
+    iterations: int = 8,
     tol: float = 1e-4,
 ):
     """The Reeds-Shepp word (signed ``lengths``, curvature signs ``turns``) from the ``start``
-    pose made drivable (module docstring): the steer of :func:`_steer_knots`, the poses
-    integrated from it, the segment lengths corrected by damped Gauss-Newton until the end pose
-    is ``target`` (to ``tol`` m / rad). ``v_end`` (m/s): the speed at the end (0: a joint at
-    rest; else the end ramp's slope is at most ``Omega_max / v_end``). Returns (segments as
-    :func:`_drive` gives them, lengths) or None (no convergence, ramps that do not fit, a
-    segment that would change its gear)."""
+    pose made drivable (module docstring): the steer of :func:`_ramps`, the poses integrated
+    from it, the segment lengths corrected by damped Gauss-Newton until the end pose is
+    ``target`` (to ``tol`` m / rad). ``v_end`` (m/s): the speed at the end (0: a joint at rest;
+    else the end ramp's slope is at most ``Omega_max / v_end``). Returns (segments as
+    :func:`_drive` gives them with ``full``, lengths) or None (no convergence, ramps that do not
+    fit, a segment that would change its gear)."""
     start = np.asarray(start, float)
     target = np.asarray(target, float)
     ln = np.asarray(lengths, float).copy()
+    n = len(ln)
     held = np.asarray(turns, float) * phi_arc
     moving = v_end > 1e-9
     end_slope = min(steer_slope, vehicle.omega_max / v_end) if moving else steer_slope
     sign = np.sign(ln)
     cells = [max(2, int(math.ceil(abs(v) / step))) for v in ln]
-
-    def residual(lv):
-        knots = _steer_knots(lv, held, phi_end, steer_slope, end_slope, moving)
-        if knots is None:
-            return None, None
-        segs = _drive(start, lv, knots, cells, vehicle.wheelbase)
-        e = segs[-1][0][-1] - target
-        e[2] = (e[2] + math.pi) % (2.0 * math.pi) - math.pi
-        return e, segs
+    wb = vehicle.wheelbase
+    h = 1e-6
+    batch = np.vstack([np.zeros(n), h * np.diag(sign)])  # the point and its n perturbations
 
     floor = 0.02  # shortest segment (m) the correction may leave
-    for _ in range(iterations):
-        r, segs = residual(ln)
-        if r is None:
+    last = math.inf
+    for it in range(iterations + 1):
+        lv = ln[None, :] + batch
+        ramps = [_ramps(row, held, phi_end, steer_slope, end_slope, moving) for row in lv]
+        if any(r is None for r in ramps):
             return None
-        if np.max(np.abs(r)) <= tol:
+        ends = _drive(start, lv, np.stack(ramps), held, cells, wb)
+        e = ends - target
+        e[:, 2] = (e[:, 2] + math.pi) % (2.0 * math.pi) - math.pi
+        r = e[0]
+        err = float(np.max(np.abs(r)))
+        if err <= tol:
+            segs = _drive(start, ln[None, :], ramps[0][None], held, cells, wb, full=True)
             return segs, ln
-        jac = np.empty((3, len(ln)))
-        h = 1e-6
-        for i in range(len(ln)):
-            lp = ln.copy()
-            lp[i] += h * sign[i]
-            rp, _ = residual(lp)
-            if rp is None:
-                return None
-            jac[:, i] = (rp - r) / (h * sign[i])
+        # no convergence in sight: the residual must at least halve every second step
+        if it == iterations or (it >= 2 and err > 0.5 * last):
+            return None
+        if it % 2 == 0:
+            last = err
+        jac = ((e[1:] - r) / (h * sign[:, None])).T  # (3, n)
         # damped Gauss-Newton, at most 0.5 m per segment and step
-        d = np.linalg.solve(jac.T @ jac + 1e-4 * np.eye(len(ln)), -jac.T @ r)
+        d = np.linalg.solve(jac.T @ jac + 1e-4 * np.eye(n), -jac.T @ r)
         d *= min(1.0, 0.5 / max(float(np.max(np.abs(d))), 1e-12))
         ln = np.where(sign * (ln + d) < floor, sign * floor, ln + d)
-    r, segs = residual(ln)
-    if r is None or np.max(np.abs(r)) > tol:
-        return None
-    return segs, ln
+    return None
 
 
 def _timed(segs, lengths, phi_start, phi_end, vehicle: VehicleParams, v_end: float, dt: float):
@@ -385,6 +417,28 @@ def _ranking(batch, joints, cfg: RecoveryConfig, vehicle: VehicleParams, phi_arc
     return np.where(bad, np.inf, cost)
 
 
+def joint_steps(states: np.ndarray, first: int, spacing: float) -> np.ndarray:
+    """Steps of a reference (``states`` (M+1, 5) on the control grid) where a shot may join it:
+    from step ``first`` on, about ``spacing`` m of travel of P apart, with every gear change
+    (the step of least speed between two of opposite gear) and the step where the reference
+    reaches its final state (its goal hold begins)."""
+    st = np.asarray(states, float)
+    first = min(max(int(first), 0), len(st) - 1)
+    moves = np.any(np.abs(np.diff(st, axis=0)) > 1e-12, axis=1)
+    end = int(np.nonzero(moves)[0][-1]) + 1 if np.any(moves) else 0
+    end = max(end, first)
+    travel = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(st[:, :2], axis=0).T))])
+    idx = np.arange(first, end + 1)
+    marks = np.floor((travel[idx] - travel[first]) / spacing)
+    keep = idx[np.concatenate([[True], np.diff(marks) > 0])]
+    v = st[first : end + 1, 3]
+    sg = np.sign(np.where(np.abs(v) > 1e-6, v, 0.0))
+    nz = np.nonzero(sg)[0]
+    flips = nz[1:][sg[nz[1:]] != sg[nz[:-1]]]
+    cusps = [first + int(k - 1 + np.argmin(np.abs(v[k - 1 : k + 1]))) for k in flips]
+    return np.union1d(np.union1d(keep, cusps), [end]).astype(int)
+
+
 def _after(first: Trajectory | None, second: Trajectory) -> Trajectory:
     """``first`` (ending at rest) then ``second`` (starting there at its time 0)."""
     if first is None:
@@ -397,32 +451,28 @@ def _after(first: Trajectory | None, second: Trajectory) -> Trajectory:
 
 def recovery_shots(
     state,
-    plan: Trajectory,
-    joints: np.ndarray,
     joint_states: np.ndarray,
+    rest: np.ndarray,
     omap: ObstacleMap,
     vehicle: VehicleParams,
     config: RecoveryConfig | None = None,
     field: DistanceField | None = None,
 ) -> Iterator[Shot]:
-    """Recovery candidates from ``state`` [x, y, theta, v, phi] back onto ``plan``, best first
-    (module docstring). ``joints`` (T,): plan times where the shot may join, ``joint_states``
-    (T, 5): the state the tracker aims at there (x, y, theta, v, phi). ``vehicle``: the car the
-    shots are made for (the expert's planning car: its a_max and Omega_max bound the stop and
-    the time course). ``field``: the scenario's distance field for the screening's pre-test
-    (built here when None; a caller that recovers often keeps one per scenario). Every yielded
-    shot has been checked exactly with the config's ``margin`` along its samples; the caller
-    certifies it as driven."""
+    """Recovery candidates from ``state`` [x, y, theta, v, phi] back onto a reference, best
+    first (module docstring). ``joint_states`` (T, 5): the states of the reference where the
+    shot may join it (x, y, theta, v, phi; :func:`joint_steps`), ``rest`` (T,): the
+    reference's travel (m) left after each. ``vehicle``: the car the shots are made for (the
+    expert's planning car: its a_max and Omega_max bound the stop and the time course).
+    ``field``: the scenario's distance field for the screening's pre-test (built here when
+    None; a caller that recovers often keeps one per scenario). Every yielded shot has been
+    checked exactly with the config's ``margin`` along its samples; the caller certifies it as
+    driven."""
     cfg = config or RecoveryConfig()
     state = np.asarray(state, float)
-    joints = np.asarray(joints, float)
-    js = np.asarray(joint_states, float)
-    if len(joints) == 0:
+    js = np.atleast_2d(np.asarray(joint_states, float))
+    rest = np.asarray(rest, float)
+    if len(js) == 0:
         return
-    travel = np.concatenate(
-        [[0.0], np.cumsum(np.hypot(np.diff(plan.x), np.diff(plan.y)))]
-    )  # the plan's path length to each node
-    rest = travel[-1] - np.interp(joints, plan.t, travel)
     speed = np.abs(js[:, 3])
     moving = speed > 0.05
     gear_at = np.where(js[:, 3] >= 0.0, 1.0, -1.0)
@@ -445,8 +495,8 @@ def recovery_shots(
                 continue
             seen.add(key)
             brake = brake_to_rest(state, vehicle, float(target), cfg.brake_step)
-            _, sweep = brake.densified_poses(cfg.step * 2.5, 4.0)
-            if not np.any(omap.rects_collide(sweep, body)):
+            # samples brake_step apart: at most v * brake_step (6 cm at 3 m/s) of travel
+            if not np.any(omap.rects_collide(brake.states[:, :3], body)):
                 stops.append((brake, brake.states[-1]))
     if not stops:
         return
@@ -455,6 +505,10 @@ def recovery_shots(
     batches = [rs_batch(end[:3], js[:, :3], radius) for _, end in stops]
     info = (gear_at, speed, js[:, 4], rest)
     cost = np.stack([_ranking(b, info, cfg, vehicle, phi_arc) for b in batches])
+    # only the best few words of every (stop, joint): the long detours rarely drive better
+    per = min(cfg.words_per_joint, cost.shape[1])
+    kth = np.partition(cost, per - 1, axis=1)[:, per - 1 : per, :]
+    cost = np.where(cost <= kth, cost, np.inf)
     order = np.argsort(cost, axis=None)
     order = order[np.isfinite(cost.flat[order])][: cfg.max_screened]
     si, wi, ti = np.unravel_index(order, cost.shape)
@@ -467,19 +521,27 @@ def recovery_shots(
         for s in np.unique(si[rows]):
             sub = np.nonzero(si[rows] == s)[0]
             which = np.stack([wi[rows[sub]], ti[rows[sub]]], -1)
-            poses, owner = batches[s].sample_many(which, cfg.screen_step)
-            hit, undecided = checker.classify(poses)
+            # a sparse pre-test first (most words that hit, hit over a long stretch), then
+            # the words still in the running at screen_step
+            poses, owner = batches[s].sample_many(which, 0.5)
             bad = np.zeros(len(sub), bool)
-            np.logical_or.at(bad, owner, hit)
-            u = undecided & ~bad[owner]
-            if np.any(u):  # one exact call for every word still in the running
-                np.logical_or.at(bad, owner[u], checker.exact(poses[u]))
+            np.logical_or.at(bad, owner, checker.classify(poses)[0])
+            live = np.nonzero(~bad)[0]
+            if len(live):
+                poses, owner = batches[s].sample_many(which[live], cfg.screen_step)
+                hit, undecided = checker.classify(poses)
+                bad_l = np.zeros(len(live), bool)
+                np.logical_or.at(bad_l, owner, hit)
+                u = undecided & ~bad_l[owner]
+                if np.any(u):  # one exact call for every word still in the running
+                    np.logical_or.at(bad_l, owner[u], checker.exact(poses[u]))
+                bad[live] = bad_l
             free[sub] = ~bad
         # 3. drivable shots of the free words, best first
         for r in rows[free]:
             s, w, k = int(si[r]), int(wi[r]), int(ti[r])
             word = batches[s].path(w, k)
-            key = (s, word.word)  # one shot per stop and word: the next tries differ
+            key = (s, word.word)  # one try per stop and word: the next tries differ
             if key in seen_paths or not word.segments:
                 continue
             brake, end = stops[s]
@@ -495,13 +557,15 @@ def recovery_shots(
             segs, fitted = fit
             poses = np.vstack([p for p, _, _ in segs])
             if np.any(omap.rects_collide(poses[::2], fine_box)):
+                seen_paths.add(key)  # the same word to the next joints bulges the same way
                 continue
             timed = _timed(segs, fitted, float(end[4]), float(js[k, 4]), vehicle, v_end,
                            cfg.sample_dt)  # fmt: skip
             if timed is None:
                 continue
             seen_paths.add(key)
-            yield Shot(_after(brake, timed), float(joints[k]), word.word, int(r))
+            t_stop = 0.0 if brake is None else float(brake.duration)
+            yield Shot(_after(brake, timed), t_stop, k, f"{word.word}@{s}", int(r))
             yielded += 1
             if yielded >= cfg.tries:
                 return
