@@ -47,7 +47,7 @@ import numpy as np
 
 from planners.geometry import ObstacleMap
 from planners.hybrid_astar import CarChecker, DistanceField
-from planners.reeds_shepp import rs_batch
+from planners.reeds_shepp import relative_pose, rs_batch
 from planners.time_course import GridProfile
 from planners.types import Trajectory
 from planners.vehicle import VehicleParams
@@ -439,6 +439,19 @@ def joint_steps(states: np.ndarray, first: int, spacing: float) -> np.ndarray:
     return np.union1d(np.union1d(keep, cusps), [end]).astype(int)
 
 
+def _world(poses: np.ndarray, frames: np.ndarray) -> np.ndarray:
+    """Poses (K, 3) given in the frames (K, 3) of their stops, in the world frame."""
+    c, sn = np.cos(frames[:, 2]), np.sin(frames[:, 2])
+    return np.stack(
+        [
+            frames[:, 0] + c * poses[:, 0] - sn * poses[:, 1],
+            frames[:, 1] + sn * poses[:, 0] + c * poses[:, 1],
+            frames[:, 2] + poses[:, 2],
+        ],
+        -1,
+    )
+
+
 def _after(first: Trajectory | None, second: Trajectory) -> Trajectory:
     """``first`` (ending at rest) then ``second`` (starting there at its time 0)."""
     if first is None:
@@ -501,46 +514,54 @@ def recovery_shots(
     if not stops:
         return
 
-    # 2. the words, ranked over every stop together, screened in chunks
-    batches = [rs_batch(end[:3], js[:, :3], radius) for _, end in stops]
-    info = (gear_at, speed, js[:, 4], rest)
-    cost = np.stack([_ranking(b, info, cfg, vehicle, phi_arc) for b in batches])
+    # 2. the words, ranked over every stop together (one batch: the joints in each stop's
+    # frame, the words from the origin), screened in chunks, best first
+    n_t = len(js)
+    stop_poses = np.array([end[:3] for _, end in stops])  # (S, 3)
+    local = relative_pose(stop_poses[:, None, :], js[None, :, :3]).reshape(-1, 3)
+    batch = rs_batch(np.zeros(3), local, radius)
+    tile = (np.tile(gear_at, len(stops)), np.tile(speed, len(stops)))
+    info = (*tile, np.tile(js[:, 4], len(stops)), np.tile(rest, len(stops)))
+    cost = _ranking(batch, info, cfg, vehicle, phi_arc)  # (W, S * T)
     # only the best few words of every (stop, joint): the long detours rarely drive better
-    per = min(cfg.words_per_joint, cost.shape[1])
-    kth = np.partition(cost, per - 1, axis=1)[:, per - 1 : per, :]
+    per = min(cfg.words_per_joint, cost.shape[0])
+    kth = np.partition(cost, per - 1, axis=0)[per - 1 : per, :]
     cost = np.where(cost <= kth, cost, np.inf)
     order = np.argsort(cost, axis=None)
     order = order[np.isfinite(cost.flat[order])][: cfg.max_screened]
-    si, wi, ti = np.unravel_index(order, cost.shape)
+    wi, ci = np.unravel_index(order, cost.shape)
+    si, ti = np.divmod(ci, n_t)
     seen_paths: set[tuple] = set()
     fine_box = np.array(vehicle.body_box(cfg.margin))
     yielded = 0
-    for c0 in range(0, len(order), cfg.chunk):
-        rows = np.arange(c0, min(c0 + cfg.chunk, len(order)))
-        free = np.zeros(len(rows), bool)
-        for s in np.unique(si[rows]):
-            sub = np.nonzero(si[rows] == s)[0]
-            which = np.stack([wi[rows[sub]], ti[rows[sub]]], -1)
-            # a sparse pre-test first (most words that hit, hit over a long stretch), then
-            # the words still in the running at screen_step
-            poses, owner = batches[s].sample_many(which, 0.5)
-            bad = np.zeros(len(sub), bool)
-            np.logical_or.at(bad, owner, checker.classify(poses)[0])
-            live = np.nonzero(~bad)[0]
-            if len(live):
-                poses, owner = batches[s].sample_many(which[live], cfg.screen_step)
-                hit, undecided = checker.classify(poses)
-                bad_l = np.zeros(len(live), bool)
-                np.logical_or.at(bad_l, owner, hit)
-                u = undecided & ~bad_l[owner]
-                if np.any(u):  # one exact call for every word still in the running
-                    np.logical_or.at(bad_l, owner[u], checker.exact(poses[u]))
-                bad[live] = bad_l
-            free[sub] = ~bad
+    c0, size = 0, min(16, cfg.chunk)  # a small first chunk: the best word is often free
+    while c0 < len(order):
+        rows = np.arange(c0, min(c0 + size, len(order)))
+        c0, size = c0 + size, cfg.chunk
+        which = np.stack([wi[rows], ci[rows]], -1)
+        # a sparse pre-test first (most words that hit, hit over a long stretch), then the
+        # words still in the running at screen_step
+        poses, owner = batch.sample_many(which, 0.5)
+        bad = np.zeros(len(rows), bool)
+        np.logical_or.at(
+            bad, owner, checker.classify(_world(poses, stop_poses[si[rows[owner]]]))[0]
+        )
+        live = np.nonzero(~bad)[0]
+        if len(live):
+            poses, owner = batch.sample_many(which[live], cfg.screen_step)
+            poses = _world(poses, stop_poses[si[rows[live[owner]]]])
+            hit, undecided = checker.classify(poses)
+            bad_l = np.zeros(len(live), bool)
+            np.logical_or.at(bad_l, owner, hit)
+            u = undecided & ~bad_l[owner]
+            if np.any(u):  # one exact call for every word still in the running
+                np.logical_or.at(bad_l, owner[u], checker.exact(poses[u]))
+            bad[live] = bad_l
+        free = ~bad
         # 3. drivable shots of the free words, best first
         for r in rows[free]:
             s, w, k = int(si[r]), int(wi[r]), int(ti[r])
-            word = batches[s].path(w, k)
+            word = batch.path(w, int(ci[r]))
             key = (s, word.word)  # one try per stop and word: the next tries differ
             if key in seen_paths or not word.segments:
                 continue
