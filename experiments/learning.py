@@ -61,7 +61,9 @@ __all__ = [
     "make_ppo",
     "export_ppo",
     "fold_normalizer",
+    "unfold_normalizer",
     "load_ppo",
+    "load_for_training",
     "train_bc",
     "action_mse",
     "EpisodeRecord",
@@ -527,9 +529,49 @@ def fold_normalizer(policy, normalizer: ObsNormalizer) -> None:
             lin.weight.copy_(w)
 
 
+def unfold_normalizer(policy, normalizer: ObsNormalizer) -> None:
+    """The inverse of :func:`fold_normalizer` (in place): ``W = W' std``, ``b = b' + W' mean``,
+    so that ``policy`` acts on ``normalizer``'s output as it did on raw observations."""
+    import torch
+
+    mean = torch.as_tensor(normalizer.mean, dtype=torch.float32)
+    std = torch.as_tensor(normalizer.std, dtype=torch.float32)
+    with torch.no_grad():
+        for lin in _first_linears(policy):
+            lin.bias += lin.weight @ mean
+            lin.weight.mul_(std[None, :])
+
+
+def load_for_training(path: str | os.PathLike, device: str = "cpu"):
+    """``(model, normalizer)`` of a model written by :func:`export_ppo` (``train_bc``,
+    ``train_dagger``), with the standardisation taken out of its first layers again
+    (:func:`unfold_normalizer`, using the ``normalizer`` of its JSON), so that training can go
+    on exactly where it stopped (e.g. DAgger rounds from a BC checkpoint). Raises
+    ``ValueError`` when the JSON beside it has no normaliser."""
+    path = Path(path)
+    meta_path = path.with_suffix(".json")
+    try:
+        meta = json.loads(meta_path.read_text())
+        normalizer = ObsNormalizer(meta["normalizer"]["mean"], meta["normalizer"]["std"])
+    except (OSError, KeyError, TypeError, ValueError) as exc:
+        raise ValueError(
+            f"{str(path)!r} cannot be trained further: its JSON {str(meta_path)!r} gives no "
+            f"observation normaliser ({exc})"
+        ) from None
+    model = load_ppo(path, device=device)
+    if model.observation_space.shape != normalizer.mean.shape:
+        raise ValueError(
+            f"{str(path)!r}: normaliser of width {normalizer.mean.shape[0]} for observations of "
+            f"shape {model.observation_space.shape}"
+        )
+    unfold_normalizer(model.policy, normalizer)
+    return model, normalizer
+
+
 def export_ppo(model, normalizer: ObsNormalizer, path: str | os.PathLike, metadata: dict) -> Path:
     """Save a copy of ``model`` with ``normalizer`` folded in as a vanilla PPO zip at ``path``
-    (``.zip`` added if missing) and ``metadata`` as JSON beside it (``<path>.json``)."""
+    (``.zip`` added if missing) and ``metadata`` as JSON beside it (``<path>.json``; with the
+    ``normalizer`` it folded in, for :func:`load_for_training`)."""
     path = Path(path)
     if path.suffix != ".zip":
         path = path.with_name(path.name + ".zip")
@@ -544,6 +586,7 @@ def export_ppo(model, normalizer: ObsNormalizer, path: str | os.PathLike, metada
     out.save(path, exclude=["env", "rollout_buffer", "_last_obs", "_last_episode_starts"])
     meta = {"algo": "PPO", "env_id": "TunnelPark-v0", **metadata}
     meta.setdefault("model", path.name)
+    meta.setdefault("normalizer", normalizer.to_dict())  # folded in; load_for_training unfolds
     path.with_suffix(".json").write_text(json.dumps(meta, indent=2, default=_json_default) + "\n")
     return path
 

@@ -1,7 +1,8 @@
 """DAgger with the planner expert: roll the learner out, label every visited state, retrain.
 
     python -m experiments.train_dagger --family F [F ...] --rounds R --episodes-per-round N
-        --seed S --out DIR [--init-dataset DIR ...] [--init-episodes M] [--noise SIGMA]
+        --seed S --out DIR [--init-dataset DIR ... [--init-model MODEL]] [--init-episodes M]
+        [--noise SIGMA]
         [--beta0 B --beta-decay D] [--epochs E --epochs-per-round E2] [--from-scratch]
         [--workers K] [--max-episode-steps 300] [--label-budget 60] [--difficulty 0.5]
         [--eval-episodes N]
@@ -10,6 +11,10 @@
 Round 0 trains on the initial data: the ``--init-dataset`` Minari datasets / ``.npz`` files,
 or else ``--init-episodes`` expert episodes per family driven by the expert with Gaussian
 noise ``--noise`` on the executed action (DART; the labels are the expert's clean actions).
+``--init-model MODEL`` (a ``train_bc`` model trained on the ``--init-dataset`` data) skips
+that first fit: round 0 is MODEL (its standardisation taken out of its first layers again,
+:func:`experiments.learning.load_for_training`; its ``val_mse`` is measured on DAgger's own
+validation split, which may hold episodes MODEL was trained on).
 Round r = 1..R rolls out round r-1's policy on ``--episodes-per-round`` fresh scenarios PER
 FAMILY, executing the expert's action with probability ``beta_r = beta0 * beta_decay**(r-1)``
 at each step and the learner's otherwise; EVERY visited state is labelled with the expert's
@@ -51,6 +56,7 @@ import numpy as np
 from .learning import (
     ENV_ID,
     BCConfig,
+    BCHistory,
     Collector,
     Demonstrations,
     EpisodeRecord,
@@ -62,6 +68,7 @@ from .learning import (
     data_seeds,
     export_ppo,
     fit_settings,
+    load_for_training,
     make_ppo,
     plot_curves,
     records_to_demos,
@@ -204,10 +211,14 @@ def run_dagger(
     evaluate_fn: Callable[[Path, str, list[int]], float] | None = None,
     progress: bool = True,
     command: str = "",
+    init_model: tuple[Any, ObsNormalizer] | None = None,
 ) -> list[RoundStats]:
     """Run DAgger (module doc) with ``collector``'s workers, writing to the folder ``out``
     (made if missing). ``init_data`` replaces the round-0 expert rollouts; ``evaluate_fn(model
-    path, family, seeds) -> success rate`` scores each round's policy on validation seeds."""
+    path, family, seeds) -> success rate`` scores each round's policy on validation seeds.
+    ``init_model``: ``(model, normalizer)`` (:func:`experiments.learning.load_for_training`)
+    trained on ``init_data`` already: round 0 does not fit, it is that model (saved as
+    ``round_00.zip``); the later rounds warm-start from it (or retrain from scratch)."""
     out.mkdir(parents=True, exist_ok=True)
     rng = seed_everything(config.seed)
     env = gym.make(ENV_ID)
@@ -238,10 +249,21 @@ def run_dagger(
         raise RuntimeError("round 0 produced no labelled states (every expert episode failed?)")
     st0.collect_seconds = time.perf_counter() - t0
     # ---------------------------------------------------------------- round 0: first fit
-    normalizer = _fit_normalizer(data, config.bc.mirror)
-    model = make_ppo(obs_space, act_space, config.policy, config.seed)
     bc0 = BCConfig(**{**_fields(config.bc), "epochs": config.epochs, "seed": config.seed})
-    model_path = _fit_round(model, normalizer, data, bc0, st0, out, config, progress, command)
+    if init_model is None:
+        normalizer = _fit_normalizer(data, config.bc.mirror)
+        model = make_ppo(obs_space, act_space, config.policy, config.seed)
+        model_path = _fit_round(model, normalizer, data, bc0, st0, out, config, progress, command)
+    else:
+        model, normalizer = init_model
+        if model.observation_space.shape != obs_space.shape:
+            raise ValueError(
+                f"init_model acts on observations of shape {model.observation_space.shape}, "
+                f"the env gives {obs_space.shape}"
+            )
+        model_path = _fit_round(
+            model, normalizer, data, bc0, st0, out, config, progress, command, fit=False
+        )
     if evaluate_fn is not None:
         st0.eval_success = _evaluate(evaluate_fn, model_path, config)
     stats.append(st0)
@@ -305,10 +327,19 @@ def _record_stats(st: RoundStats, recs: Sequence[EpisodeRecord], families) -> Ro
     return st
 
 
-def _fit_round(model, normalizer, data, bc, st, out, config, progress, command) -> Path:
+def _fit_round(
+    model, normalizer, data, bc, st, out, config, progress, command, fit: bool = True
+) -> Path:
+    """Train ``model`` on ``data`` (unless ``not fit``: a given model is kept as it is) and
+    export it as this round's checkpoint."""
     train, val = data.split_by_seed(bc.val_fraction, key=config.seed)
     t = time.perf_counter()
-    hist = train_bc(model.policy, normalizer, train, val, bc, progress, desc=f"train {st.round}")
+    if fit:
+        hist = train_bc(
+            model.policy, normalizer, train, val, bc, progress, desc=f"train {st.round}"
+        )
+    else:
+        hist = BCHistory()
     st.train_seconds = time.perf_counter() - t
     st.val_mse = action_mse(model.policy, normalizer, val)
     st.total_states = len(data)
@@ -317,6 +348,7 @@ def _fit_round(model, normalizer, data, bc, st, out, config, progress, command) 
     meta = {
         "kind": "dagger",
         "round": st.round,
+        "trained_this_round": bool(fit),
         "command": command,
         "seed": config.seed,
         "families": list(config.families),
@@ -336,7 +368,8 @@ def _fit_round(model, normalizer, data, bc, st, out, config, progress, command) 
         ],
     }
     path = export_ppo(model, normalizer, out / f"{name}.zip", meta)
-    plot_curves(hist, out / f"{name}_curves.png", f"DAgger round {st.round}", bc.loss)
+    if fit:
+        plot_curves(hist, out / f"{name}_curves.png", f"DAgger round {st.round}", bc.loss)
     st.model = path.name
     return path
 
@@ -430,6 +463,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--init-dataset", nargs="+", default=None, help="Minari folders / .npz files")
+    p.add_argument(
+        "--init-model", default=None,
+        help="a train_bc / train_dagger model already trained on --init-dataset: round 0 is "
+        "that model (no first fit); the rounds warm-start from it",
+    )  # fmt: skip
     p.add_argument("--init-episodes", type=int, default=d.init_episodes, help="per family")
     p.add_argument("--noise", type=float, default=d.noise, help="DART noise in round 0")
     p.add_argument("--beta0", type=float, default=d.beta0)
@@ -503,12 +541,24 @@ def main(argv: list[str] | None = None) -> int:
             init, _ = load_datasets(args.init_dataset)
         except (FileNotFoundError, ValueError) as exc:
             raise SystemExit(f"train_dagger: {exc}") from None
+    init_model = None
+    if args.init_model is not None:
+        if not args.init_dataset:
+            raise SystemExit(
+                "train_dagger: --init-model needs the --init-dataset it was trained on"
+            )
+        try:
+            init_model = load_for_training(args.init_model)
+        except (FileNotFoundError, ValueError) as exc:
+            raise SystemExit(f"train_dagger: {exc}") from None
     evaluate_fn = None
     if config.eval_episodes:
         evaluate_fn = _evaluate_with_experiments(config.difficulty, args.workers)
     t0 = time.perf_counter()
     with Collector(args.workers, {"max_episode_steps": config.max_episode_steps}) as collector:
-        stats = run_dagger(config, out, collector, init, evaluate_fn, not args.no_progress, command)
+        stats = run_dagger(
+            config, out, collector, init, evaluate_fn, not args.no_progress, command, init_model
+        )
     for s in stats:
         parts = [f"round {s.round}: {s.total_episodes} episodes / {s.total_states} states"]
         if s.rollout_success:

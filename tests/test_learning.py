@@ -259,6 +259,66 @@ def test_saved_model_loads_through_sb3_with_the_same_actions(minari_dir, tmp_pat
         L.load_ppo(tmp_path / "nothing.zip")
 
 
+def test_an_exported_model_loads_for_training_as_it_was_trained(minari_dir, tmp_path):
+    from experiments.train_bc import fit
+
+    demos, _ = L.load_minari(minari_dir, success_only=False)
+    env = gym.make(ENV_ID)
+    cfg = L.BCConfig(epochs=2, batch_size=64, seed=2)
+    model, norm, *_ = fit(demos, env.observation_space, L.PolicySpec((32, 16)), cfg, False)
+    path = L.export_ppo(model, norm, tmp_path / "m", {})
+    again, norm2 = L.load_for_training(path)
+    np.testing.assert_allclose(norm2.mean, norm.mean)
+    np.testing.assert_allclose(norm2.std, norm.std)
+    x = torch.as_tensor(norm(demos.observations))
+    with torch.no_grad():  # the unfolded network acts on normalised observations as before
+        want = model.policy.get_distribution(x).distribution.mean.numpy()
+        got = again.policy.get_distribution(x).distribution.mean.numpy()
+        v_want, v_got = model.policy.predict_values(x), again.policy.predict_values(x)
+    np.testing.assert_allclose(got, want, atol=1e-4)
+    np.testing.assert_allclose(v_got.numpy(), v_want.numpy(), atol=1e-4)
+    path.with_suffix(".json").write_text("{}")
+    with pytest.raises(ValueError, match="no observation normaliser"):
+        L.load_for_training(path)
+
+
+def test_dagger_from_a_trained_model_starts_from_it(minari_dir, tmp_path):
+    from stable_baselines3 import PPO
+
+    from experiments.train_bc import fit
+    from experiments.train_dagger import DaggerConfig, run_dagger
+
+    demos, _ = L.load_minari(minari_dir, success_only=False)
+    env = gym.make(ENV_ID)
+    bc = L.BCConfig(epochs=2, batch_size=32, val_fraction=0.2, seed=3)
+    model, norm, *_ = fit(demos, env.observation_space, L.PolicySpec((16,)), bc, False)
+    path = L.export_ppo(model, norm, tmp_path / "bc", {})
+    cfg = DaggerConfig(
+        families=("parallel",), rounds=1, episodes_per_round=2, beta0=0.0, epochs=2,
+        epochs_per_round=2, seed=5, bc=bc, policy=L.PolicySpec((16,)),
+    )  # fmt: skip
+    out = tmp_path / "d"
+    with L.Collector(1, SHORT, stub_factory) as col:
+        stats = run_dagger(
+            cfg, out, col, demos, progress=False, init_model=L.load_for_training(path)
+        )
+    # round 0 is the given model, untrained: the same actions as the BC checkpoint
+    r0, given = PPO.load(out / "round_00.zip"), PPO.load(path)
+    a0, _ = r0.predict(demos.observations, deterministic=True)
+    ag, _ = given.predict(demos.observations, deterministic=True)
+    np.testing.assert_allclose(a0, ag, atol=1e-4)
+    meta0 = json.loads((out / "round_00.json").read_text())
+    assert meta0["trained_this_round"] is False and stats[0].train_seconds < 1.0
+    # round 1 aggregated expert labels of the learner's states and trained further from it
+    data = L.Demonstrations.load(out / "data.npz")
+    assert len(data) == len(demos) + stats[1].new_states and stats[1].new_states > 0
+    new = data.select(range(demos.n_episodes, data.n_episodes))
+    np.testing.assert_allclose(
+        new.actions, np.clip(stub_action(new.observations), -1, 1), atol=1e-6
+    )
+    assert json.loads((out / "round_01.json").read_text())["trained_this_round"] is True
+
+
 def test_train_bc_refuses_to_overwrite(minari_dir, tmp_path):
     from experiments import train_bc
 
