@@ -349,12 +349,12 @@ class Trajectory:
         th = np.unwrap(self.theta)
         seg = np.hypot(np.diff(self.x), np.diff(self.y)) + np.abs(np.diff(th)) * reach
         n_sub = np.maximum(1, np.ceil(seg / max_step).astype(int))
-        parts = [
-            np.linspace(self.t[k], self.t[k + 1], n_sub[k], endpoint=False)
-            for k in range(len(self.t) - 1)
-        ]
-        parts.append(self.t[-1:])
-        times = np.concatenate(parts)
+        # n_sub[k] samples evenly over [t_k, t_k+1) for every interval k, then t_N (vectorised)
+        k = np.repeat(np.arange(len(n_sub)), n_sub)
+        first = np.concatenate([[0], np.cumsum(n_sub)[:-1]])
+        frac = (np.arange(k.size) - first[k]) / n_sub[k]
+        dt = np.diff(self.t)
+        times = np.append(self.t[k] + frac * dt[k], self.t[-1])
         poses = np.stack(
             [
                 np.interp(times, self.t, self.x),

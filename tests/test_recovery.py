@@ -233,3 +233,30 @@ def test_recover_rung_answers_a_push_the_plan_cannot_absorb(family, seed):
     assert "recover" in res["rungs"]
     assert not {"window", "remaining", "full", "failed"} & set(res["rungs"])
     assert res["outcome"] == "success"
+
+
+def test_a_car_that_cannot_stop_clear_skips_the_optimiser_rungs():
+    """3 m/s straight at an obstacle 0.6 m ahead of the bumper: every braking manoeuvre hits
+    (the stop needs 1.4 m), the recover rung says so and the optimiser rungs are skipped
+    (unless solve_when_doomed); the cheap rungs were tried first."""
+    import gymnasium as gym
+
+    from tunnelpark_gym.expert import PlannerExpert
+
+    env = gym.make("TunnelPark-v0", family="perpendicular")
+    expert = PlannerExpert(env)
+    obs, _ = env.reset(seed=5)
+    expert.predict(obs)
+    tr = expert._trackers[0]
+    scen = env.unwrapped.scenario
+    poly = max(scen.obstacles, key=lambda p: np.ptp(p[:, 0]) * np.ptp(p[:, 1]))
+    cx, cy = poly.mean(axis=0)
+    front = VEH.wheelbase + VEH.front_hang
+    x0 = poly[:, 0].min() - 0.6 - front  # the bumper 0.6 m short of the obstacle's left side
+    state = np.array([x0, cy, 0.0, 3.0, 0.0])
+    assert not rc.clear_stops(state, ObstacleMap(scen), PVEH)
+    assert tr.replan(state, float(env.unwrapped.time)) is None
+    outcomes = dict((r, w) for r, w, _ in tr.attempts)
+    assert outcomes["recover"] == "cannot stop clear"
+    assert all(outcomes[r].startswith("skipped") for r in ("window", "remaining", "full"))
+    assert "keep" in outcomes and "rejoin" in outcomes

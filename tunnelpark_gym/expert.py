@@ -89,7 +89,7 @@ from typing import Any
 import numpy as np
 
 from planners.geometry import ObstacleMap, verify_trajectory
-from planners.hybrid_astar import DistanceField
+from planners.hybrid_astar import CarChecker, DistanceField
 from planners.kinematics import rk4_step
 from planners.optim import SolverSettings
 from planners.planner import PlannerConfig, plan
@@ -105,7 +105,7 @@ from planners.types import Configuration, PlanResult, PlanStatus, Scenario, Traj
 from planners.vehicle import VehicleParams
 
 from .env import integrate_control
-from .recovery import RecoveryConfig, joint_steps, recovery_shots
+from .recovery import RecoveryConfig, clear_stops, joint_steps, recovery_shots
 
 __all__ = [
     "ExpertConfig",
@@ -182,7 +182,12 @@ class ExpertConfig:
     ``remaining_budget`` / ``full_budget`` (s): time limits of the other rungs.
 
     ``recovery``: the settings of the recover rung (:class:`tunnelpark_gym.recovery.
-    RecoveryConfig`).
+    RecoveryConfig`). Where it finds that no braking manoeuvre stays clear (the car moves too
+    fast towards an obstacle to stop in front of it), the optimiser rungs are skipped unless
+    ``solve_when_doomed``: such a collision is less than a second away, an answer that takes
+    1-3 s of computing comes too late on a real car, and on the expert benchmark's pushes (200
+    episodes) those rungs found an answer from none of these states. The cheaper rungs (``slow``
+    keeps driving along the plan) are still tried.
 
     Certified rungs (no OCP): ``keep`` accepts the current plan when the tracker's predicted
     closed loop from the car's state parks clear of everything; ``rejoin`` re-times the plan so
@@ -238,6 +243,7 @@ class ExpertConfig:
         default_factory=lambda: SolverSettings(max_iter=100, time_limit=0.2)
     )
     recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
+    solve_when_doomed: bool = False
     remaining_budget: float = 1.0
     full_budget: float = 3.0
     rejoin_span: float = 3.0
@@ -319,7 +325,7 @@ class ExpertConfig:
                 f"{own}.references must be a non-empty subset of {REFERENCE_VARIANTS}, got {self.references!r}"
             )
         object.__setattr__(self, "references", refs)
-        for name in ("check_execution", "dense_retry"):
+        for name in ("check_execution", "dense_retry", "solve_when_doomed"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{own}.{name} must be a bool, got {getattr(self, name)!r}")
         if not isinstance(self.window_tunnel, TunnelConfig):
@@ -754,6 +760,7 @@ class _Tracker:
         self.scenario: Scenario | None = None
         self.omap: ObstacleMap | None = None
         self.field: DistanceField | None = None
+        self._checker: CarChecker | None = None
         self.ref: Reference | None = None
         self.result: PlanResult | None = None
         self.failed = False
@@ -767,6 +774,8 @@ class _Tracker:
         self.predicted_safe = False
         self.attempts: list[tuple[str, str, float]] = []
         self.checked_dev = 0.0
+        #: whether the last re-solve found that no braking manoeuvre stays clear
+        self.doomed = False
         #: the last accepted closed-loop prediction: (env time of its first state, states)
         self.certified: tuple[float, np.ndarray] | None = None
         self._prediction: tuple[float, np.ndarray] | None = None
@@ -941,13 +950,25 @@ class _Tracker:
         veh = self.base.vehicle
         box = np.array(veh.body_box())
         _, poses = run.densified_poses(self.config.check_step, _reach(veh))
-        hit = bool(np.any(self.omap.rects_collide(poses, box)))
+        # the distance-field pre-test decides the poses far from everything; the rest exactly
+        certain, undecided = self.checker().classify(poses)
+        hit = bool(np.any(certain)) or bool(
+            np.any(undecided) and np.any(self.omap.rects_collide(poses[undecided], box))
+        )
         if not hit and parked:
             return True, math.inf
         if not clearance:
             return False, math.inf
         rep = verify_trajectory(run, self.omap, veh, max_step=self.config.check_step)
         return False, float(rep.min_clearance)
+
+    def checker(self) -> CarChecker:
+        """The exact car rectangle's pre-test on this episode's distance field (built once)."""
+        if self.field is None:
+            self.field = DistanceField(self.scenario)
+        if self._checker is None or self._checker.field is not self.field:
+            self._checker = CarChecker(self.omap, self.field, self.base.vehicle, 0.0)
+        return self._checker
 
     def on_certified(self, state: np.ndarray, t: float) -> bool:
         """Is the car where the last accepted closed-loop prediction has it at env time ``t``?
@@ -1091,8 +1112,12 @@ class _Tracker:
         j = self.ref.index(t)
         u0 = self._first_control(state, self.ref.controls[j])
         self.attempts = []
+        self.doomed = False
         for rung in rungs:
             t0 = time.perf_counter()
+            if self.doomed and rung in SOLVE_RUNGS and not cfg.solve_when_doomed:
+                self.attempts.append((rung, "skipped: cannot stop clear", 0.0))
+                continue
             if rung == "keep":
                 ok = self.predict_execution(self.ref, state, t, clearance=False)[0]
                 if ok:
@@ -1222,11 +1247,15 @@ class _Tracker:
         steps = joint_steps(ref.states, j_now - int(round(rcfg.behind / dt)), rcfg.joint_spacing)
         travel = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(ref.states[:, :2], axis=0).T))])
         rest = travel[steps[-1]] - travel[steps]
-        if self.field is None:
-            self.field = DistanceField(self.scenario)
+        self.checker()  # the distance field, built once per episode
+        pveh = cfg.planning_vehicle(veh)
+        stops = clear_stops(state, self.omap, pveh, rcfg)
+        if not stops:
+            self.doomed = True
+            return "cannot stop clear"
         tried = 0
         shots = recovery_shots(
-            state, ref.states[steps], rest, self.omap, cfg.planning_vehicle(veh), rcfg, self.field
+            state, ref.states[steps], rest, self.omap, pveh, rcfg, self.field, stops
         )
         for shot in shots:
             tried += 1

@@ -58,6 +58,7 @@ __all__ = [
     "RecoveryConfig",
     "Shot",
     "brake_to_rest",
+    "clear_stops",
     "drivable_shot",
     "joint_steps",
     "recovery_shots",
@@ -462,6 +463,32 @@ def _after(first: Trajectory | None, second: Trajectory) -> Trajectory:
     return Trajectory(t, states, controls)
 
 
+def clear_stops(
+    state, omap: ObstacleMap, vehicle: VehicleParams, config: RecoveryConfig | None = None
+) -> list[tuple[Trajectory | None, np.ndarray]]:
+    """The stops of ``state`` [x, y, theta, v, phi] whose sweep misses every obstacle (exact
+    car rectangle every ``brake_step`` s, at most 6 cm of travel at 3 m/s): braking at
+    ``vehicle.a_max`` with the steering moving towards its held value, straight, and full lock
+    either way (:func:`brake_to_rest`). Each as (the braking trajectory or None for a car at
+    rest, the state at rest). Empty when the car cannot stop clear of everything."""
+    cfg = config or RecoveryConfig()
+    state = np.asarray(state, float)
+    if abs(state[3]) < 1e-9:
+        return [(None, state)]
+    stops = []
+    seen: set[float] = set()
+    body = np.array(vehicle.body_box())
+    for target in (state[4], 0.0, vehicle.phi_max, -vehicle.phi_max):
+        key = round(float(target), 9)
+        if key in seen:
+            continue
+        seen.add(key)
+        brake = brake_to_rest(state, vehicle, float(target), cfg.brake_step)
+        if not np.any(omap.rects_collide(brake.states[:, :3], body)):
+            stops.append((brake, brake.states[-1]))
+    return stops
+
+
 def recovery_shots(
     state,
     joint_states: np.ndarray,
@@ -470,6 +497,7 @@ def recovery_shots(
     vehicle: VehicleParams,
     config: RecoveryConfig | None = None,
     field: DistanceField | None = None,
+    stops: list | None = None,
 ) -> Iterator[Shot]:
     """Recovery candidates from ``state`` [x, y, theta, v, phi] back onto a reference, best
     first (module docstring). ``joint_states`` (T, 5): the states of the reference where the
@@ -477,7 +505,8 @@ def recovery_shots(
     reference's travel (m) left after each. ``vehicle``: the car the shots are made for (the
     expert's planning car: its a_max and Omega_max bound the stop and the time course).
     ``field``: the scenario's distance field for the screening's pre-test (built here when
-    None; a caller that recovers often keeps one per scenario). Every yielded shot has been
+    None; a caller that recovers often keeps one per scenario); ``stops``: the
+    :func:`clear_stops` of ``state`` if the caller has them already. Every yielded shot has been
     checked exactly with the config's ``margin`` along its samples; the caller certifies it as
     driven."""
     cfg = config or RecoveryConfig()
@@ -496,21 +525,7 @@ def recovery_shots(
     radius = vehicle.wheelbase / math.tan(phi_arc)
 
     # 1. the stops
-    stops: list[tuple[Trajectory | None, np.ndarray]] = []
-    if abs(state[3]) < 1e-9:
-        stops.append((None, state))
-    else:
-        seen: set[float] = set()
-        body = np.array(vehicle.body_box())
-        for target in (state[4], 0.0, vehicle.phi_max, -vehicle.phi_max):
-            key = round(float(target), 9)
-            if key in seen:
-                continue
-            seen.add(key)
-            brake = brake_to_rest(state, vehicle, float(target), cfg.brake_step)
-            # samples brake_step apart: at most v * brake_step (6 cm at 3 m/s) of travel
-            if not np.any(omap.rects_collide(brake.states[:, :3], body)):
-                stops.append((brake, brake.states[-1]))
+    stops = clear_stops(state, omap, vehicle, cfg) if stops is None else stops
     if not stops:
         return
 
