@@ -62,7 +62,7 @@ bench-env-highway: $(STAMP)
 	$(BIN)/python -m experiments.bench_env --vs-highway
 
 bench-expert: $(STAMP)
-	$(BIN)/python -m experiments.bench_expert
+	$(BIN)/python -m experiments.bench_expert --episodes 50
 
 # planner vs the shipped BC / DAgger policies and random on 200 held-out episodes per family
 report: $(STAMP)
