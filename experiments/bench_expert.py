@@ -10,7 +10,7 @@ from wherever the car is. Printed per family: the decision times (ms) of trackin
 of checks (closed-loop predictions from a deviated state) and of re-solves (median / p95 /
 max; re-solves also split by whether the car was moving, faster than 0.05 m/s, or standing),
 of both together (every decision from an off-plan state), which re-solve rung answered
-(and the share answered by the certified rungs keep / rejoin / slow, without an OCP), the
+(and the share answered by the certified rungs keep / rejoin / recover / slow, without an OCP), the
 median time of each rung's attempts by outcome, and how often the expert still parked (among
 episodes whose first plan succeeded and whose push itself did not end the episode).
 """
