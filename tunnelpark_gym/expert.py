@@ -42,7 +42,7 @@ has it (``certified_tolerance``) nothing is checked or re-solved, however far fr
    reference, which is followed from there (:mod:`tunnelpark_gym.recovery`; for the states
    from which the plan has no continuation, e.g. pushed at speed into a turn at full lock:
    the answer needs a new gear sequence, found here without a search or an optimiser, the
-   reference's own tail, gains and cost-to-go reused; ~30-60 ms);
+   reference's own tail, gains and cost-to-go reused; ~25-40 ms);
 4. **slow**: the plan's path from a little before the car on, driven slower
    (:func:`time_scaled` by each of ``slow_factors``: the same verified path, more time for the
    steering to catch up; a new reference and gains, ~5 ms each);
