@@ -71,17 +71,16 @@ class RecoveryConfig:
 
     ``screen_margin`` / ``margin`` (m): clearance kept by the Reeds-Shepp words in the
     screening and by the drivable shot in its exact check (the closed loop that follows is
-    checked without margin); ``behind`` (s): how far back along the plan from the car's
-    nearest plan time the joints start, ``joint_spacing`` (m of the plan's travel) between them
-    (:func:`plan_joints`); ``steer_fraction``: the words' turning radius is that
-    of ``steer_fraction * Phi_max``; ``steer_slope`` (rad/m): the steer ramps of the shot;
+    checked without margin); ``behind`` (s): how far back along the reference from the car's
+    step the joints start, ``joint_spacing`` (m of the reference's travel) between them
+    (:func:`joint_steps`); ``steer_fraction``: the words' turning radius is that of
+    ``steer_fraction * Phi_max``; ``steer_slope`` (rad/m): the steer ramps of the shot;
     ``gear_change_cost`` (m) per gear change in the ranking; ``min_stretch`` (m): shortest
     stretch next to a gear change; ``words_per_joint``: the best words kept per stop and joint;
-    ``chunk``: words screened in one exact call, at most
-    ``max_screened`` in all; ``tries``: shots handed on (each certified by the caller);
-    ``step`` (m): integration step of the shot; ``screen_step`` (m): sampling of the words in
-    the screening; ``brake_step`` / ``sample_dt`` (s): sampling of
-    the stop and of the shot's time course.
+    ``chunk``: words screened together (the first chunk holds 16), at most ``max_screened`` in
+    all; ``tries``: shots handed on (each certified by the caller); ``step`` (m): integration
+    step of the shot; ``screen_step`` (m): sampling of the words in the screening;
+    ``brake_step`` / ``sample_dt`` (s): sampling of the stop and of the shot's time course.
     """
 
     screen_margin: float = 0.05
