@@ -8,7 +8,8 @@
 ``--dataset``: Minari datasets of ``TunnelPark-v0`` (``experiments.generate_demos``; the
 dataset's folder or its ``data/`` folder) and/or ``.npz`` files of labelled states written by
 ``experiments.train_dagger`` (``Demonstrations.save``). Only successful expert episodes are used
-unless ``--all-episodes``. A fraction of the EPISODES (``--val-fraction``) is held out for
+unless ``--all-episodes``. Datasets recorded with executed-action noise (``generate_demos
+--noise``, DART) are labelled with the expert's clean actions (``infos["expert_action"]``). A fraction of the EPISODES (``--val-fraction``) is held out for
 validation; the epoch with the lowest validation action error is kept. Every training state
 is also used mirrored left-right (the task is symmetric; ``--no-mirror`` turns it off).
 
