@@ -14,6 +14,7 @@ returned in that process (built once per worker: envs, policies, solvers).
 from __future__ import annotations
 
 import multiprocessing as mp
+import sys
 import traceback
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
@@ -94,8 +95,13 @@ def _worker_main(fn, init, init_args, conn) -> None:
 
 def _context():
     methods = mp.get_all_start_methods()
-    # fork shares what the parent already built (imports, solvers); spawn elsewhere
-    return mp.get_context("fork" if "fork" in methods else "spawn")
+    # fork shares what the parent already built (imports, solvers); spawn elsewhere, and where
+    # the parent has imported torch: a child forked after torch has run its thread pool can
+    # deadlock in its first torch call (measured: evaluate of the shipped policies hung after
+    # the planner's episodes)
+    if "fork" in methods and "torch" not in sys.modules:
+        return mp.get_context("fork")
+    return mp.get_context("spawn")
 
 
 def _run_pool(fn, payloads, init, init_args, n_workers) -> Iterator[tuple[int, Any]]:
