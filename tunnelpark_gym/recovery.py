@@ -386,7 +386,7 @@ def _ranking(batch, joints, cfg: RecoveryConfig, vehicle: VehicleParams, phi_arc
     word is excluded where it joins a moving plan in the other gear, has a stretch shorter than
     ``min_stretch`` next to a gear change, or (moving joints) its last stretch is too short to
     reach the joint's speed or its last segment too short for the steer ramp to the joint's
-    steer at ``Omega_max / speed`` (:func:`_steer_knots`)."""
+    steer at ``Omega_max / speed`` (:func:`_ramps`)."""
     gear_at, speed, steer, rest = joints
     moving = speed > 0.05
     ln = batch.lengths  # (W, T, 5)
