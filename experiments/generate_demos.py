@@ -382,6 +382,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="DART: std of Gaussian noise on the executed actions (normalised units); "
         "the labels (infos expert_action) stay the expert's clean actions",
     )  # fmt: skip
+    ap.add_argument(
+        "--plan-margins", type=float, nargs="+", default=None, metavar="M",
+        help="extra clearance (m) of the expert's first plan, tried in turn until one succeeds "
+        "(ExpertConfig.plan_margins; default 0: the paper's tunnels)",
+    )  # fmt: skip
     ap.add_argument("--keep-failed", action="store_true", help="also keep collisions and time-outs")
     ap.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -397,6 +402,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: --workers must be >= 1, got {args.workers}", file=sys.stderr)
         return 2
     try:
+        expert_config = None
+        if args.plan_margins is not None:
+            from tunnelpark_gym.expert import ExpertConfig
+
+            expert_config = ExpertConfig(plan_margins=tuple(args.plan_margins))
         report = generate(
             args.family,
             args.episodes,
@@ -409,6 +419,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             keep_failed=args.keep_failed,
             overwrite=args.overwrite,
             progress=not args.no_progress,
+            expert_config=expert_config,
             command=command,
         )
     except ValueError as exc:

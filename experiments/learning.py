@@ -943,11 +943,29 @@ def records_to_demos(records: Sequence[EpisodeRecord]) -> Demonstrations:
 
 
 # ------------------------------------------------------------------ worker processes
-def _default_expert(env):
-    from tunnelpark_gym.expert import PlannerExpert
+def _default_expert(env, plan_margins: Sequence[float] = (0.0,)):
+    from tunnelpark_gym.expert import ExpertConfig, PlannerExpert
 
-    PlannerExpert.prepare()
-    return PlannerExpert(env)
+    config = ExpertConfig(plan_margins=tuple(plan_margins))
+    PlannerExpert.prepare(config)
+    return PlannerExpert(env, config)
+
+
+def follow_labeller(env, plan_margins: Sequence[float] = (0.0,)):
+    """The time-free labeller (:class:`tunnelpark_gym.labeller.PlanFollowLabeller`): the
+    expert's tracking law at the plan point nearest the car (picklable, for :class:`Collector`)."""
+    from tunnelpark_gym.expert import ExpertConfig
+    from tunnelpark_gym.labeller import PlanFollowLabeller
+
+    config = ExpertConfig(plan_margins=tuple(plan_margins))
+    PlanFollowLabeller.prepare(config)
+    return PlanFollowLabeller(env, config)
+
+
+#: DAgger's labellers by name (``factory(env, plan_margins)``): the expert as it drives
+#: (time-indexed tracking, re-solves off the plan) or its tracking law at the plan point nearest
+#: the car (:mod:`tunnelpark_gym.labeller`)
+LABELLERS: dict[str, Callable] = {"expert": _default_expert, "follow": follow_labeller}
 
 
 class _Worker:

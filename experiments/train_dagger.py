@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import functools
 import json
 import math
 import shlex
@@ -55,6 +56,7 @@ import numpy as np
 
 from .learning import (
     ENV_ID,
+    LABELLERS,
     BCConfig,
     BCHistory,
     Collector,
@@ -111,6 +113,8 @@ class DaggerConfig:
     eval_episodes: int = 0
     max_episode_steps: int = 300
     label_budget: float = 60.0
+    labels: str = "expert"
+    plan_margins: tuple[float, ...] = (0.0,)
 
     def __post_init__(self) -> None:
         from tunnelpark_gym.scenarios import FAMILIES
@@ -153,6 +157,19 @@ class DaggerConfig:
             ok = isinstance(v, (int, float)) and not isinstance(v, bool)
             if not ok or not math.isfinite(v) or not lo <= v <= hi:
                 raise ValueError(f"{own}.{name} must be a number in [{lo}, {hi}], got {v!r}")
+        if self.labels not in LABELLERS:
+            raise ValueError(
+                f"{own}.labels must be one of {sorted(LABELLERS)}, got {self.labels!r}"
+            )
+        margins = tuple(self.plan_margins)
+        if not margins or any(
+            isinstance(m, bool) or not isinstance(m, (int, float)) or not 0.0 <= m <= 1.0
+            for m in margins
+        ):
+            raise ValueError(
+                f"{own}.plan_margins must be numbers in [0, 1] (m), got {self.plan_margins!r}"
+            )
+        object.__setattr__(self, "plan_margins", tuple(float(m) for m in margins))
         if not isinstance(self.bc, BCConfig):
             raise ValueError(f"{own}.bc must be a BCConfig, got {self.bc!r}")
         if not isinstance(self.policy, PolicySpec):
@@ -486,6 +503,16 @@ def build_parser() -> argparse.ArgumentParser:
         help="seconds of expert time after which a rollout is cut (its states kept)",
     )  # fmt: skip
     p.add_argument("--eval-episodes", type=int, default=0, help="validation episodes per family")
+    p.add_argument(
+        "--labels", choices=sorted(LABELLERS), default=d.labels,
+        help="labels of the rounds' states: the expert's own actions (time-indexed tracking, "
+        "re-solves off the plan) or 'follow': its tracking law at the plan point nearest the car",
+    )  # fmt: skip
+    p.add_argument(
+        "--plan-margins", type=float, nargs="+", default=list(d.plan_margins), metavar="M",
+        help="extra clearance (m) of the labelling expert's first plan, tried in turn "
+        "(ExpertConfig.plan_margins)",
+    )  # fmt: skip
     add_fit_arguments(p)
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--no-progress", action="store_true")
@@ -517,6 +544,8 @@ def main(argv: list[str] | None = None) -> int:
             eval_episodes=args.eval_episodes,
             max_episode_steps=args.max_episode_steps,
             label_budget=args.label_budget,
+            labels=args.labels,
+            plan_margins=tuple(args.plan_margins),
             bc=bc,
             policy=policy,
         )
@@ -555,7 +584,9 @@ def main(argv: list[str] | None = None) -> int:
     if config.eval_episodes:
         evaluate_fn = _evaluate_with_experiments(config.difficulty, args.workers)
     t0 = time.perf_counter()
-    with Collector(args.workers, {"max_episode_steps": config.max_episode_steps}) as collector:
+    env_kwargs = {"max_episode_steps": config.max_episode_steps}
+    factory = functools.partial(LABELLERS[config.labels], plan_margins=config.plan_margins)
+    with Collector(args.workers, env_kwargs, factory) as collector:
         stats = run_dagger(
             config, out, collector, init, evaluate_fn, not args.no_progress, command, init_model
         )

@@ -538,3 +538,42 @@ def test_window_from_an_on_plan_state_succeeds(family, seed, adopted):
     # adopted only when its predicted closed loop parks clear
     assert (tr._commit(traj, t, tunnels, "window", state) is None) == adopted
     assert (tr.ref.source == "window") == adopted
+
+
+# ------------------------------------------------------------------ first-plan margins
+def test_plan_margins_validate_and_set_the_clearance():
+    for bad in ((), (-0.1,), (math.nan,), (True,)):
+        with pytest.raises(ValueError, match="plan_margins"):
+            ExpertConfig(plan_margins=bad)
+    cfg = ExpertConfig(plan_margins=[0.1, 0])
+    assert cfg.plan_margins == (0.1, 0.0)
+    assert cfg.planner_for_margin(0.0) is cfg.planner
+    opt = cfg.planner_for_margin(0.1).optimiser
+    assert opt.tunnel.margin == pytest.approx(cfg.optimiser.tunnel.margin + 0.1)
+    assert opt.verify_margin == pytest.approx(cfg.optimiser.verify_margin + 0.1)
+    assert opt.n_fe == cfg.optimiser.n_fe
+
+
+def test_the_first_plan_keeps_the_first_margin_that_succeeds():
+    """(0.1, 0): where a 0.1 m plan exists the expert's plan keeps 0.1 m from every obstacle
+    (the exact rectangle, an independent check); an impossible margin (3 m in a parking slot)
+    falls back to the next one and the episode still parks."""
+    from planners.geometry import ObstacleMap, verify_trajectory
+
+    env = gym.make("TunnelPark-v0", family="perpendicular")
+    obs, _ = env.reset(seed=0)
+    expert = PlannerExpert(env, ExpertConfig(plan_margins=(0.1, 0.0)))
+    expert.predict(obs)
+    tr = expert._trackers[0]
+    assert tr.margin == 0.1 and tr.result.success
+    rep = verify_trajectory(tr.result.trajectory, ObstacleMap(env.unwrapped.scenario),
+                            env.unwrapped.vehicle, margin=0.1)  # fmt: skip
+    assert rep.ok and rep.min_clearance >= 0.1
+    far = PlannerExpert(env, ExpertConfig(plan_margins=(3.0, 0.0)))
+    for _ in range(400):
+        a, _ = far.predict(obs)
+        obs, _, term, trunc, info = env.step(a)
+        if term or trunc:
+            break
+    assert far._trackers[0].margin == 0.0 and info["is_success"]
+    assert far.plan_result().info.get("margin")  # the 0 m plan optimised the same coarse path

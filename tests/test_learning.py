@@ -423,6 +423,21 @@ def test_dagger_cli_validates(tmp_path):
     (tmp_path / "exists").mkdir()
     with pytest.raises(SystemExit, match="exists"):
         train_dagger.main(["--out", str(tmp_path / "exists")])
+    with pytest.raises(SystemExit, match="plan_margins"):
+        train_dagger.main(["--plan-margins", "-0.1", "--out", str(tmp_path / "o")])
+    with pytest.raises(ValueError, match="labels"):
+        train_dagger.DaggerConfig(labels="oracle")
+
+
+def test_labeller_factories_are_picklable_with_their_margins():
+    """The Collector's spawned workers receive the factory by pickling."""
+    import functools
+    import pickle
+
+    for name in ("expert", "follow"):
+        f = functools.partial(L.LABELLERS[name], plan_margins=(0.05, 0.0))
+        g = pickle.loads(pickle.dumps(f))
+        assert g.func is L.LABELLERS[name] and g.keywords == {"plan_margins": (0.05, 0.0)}
 
 
 # ---------------------------------------------------------------------------- RL

@@ -214,6 +214,12 @@ class ExpertConfig:
     if none does, the first plan of an episode is made again on twice the elements with each of
     ``retry_margins`` (m) of clearance in turn (``dense_retry``, :meth:`retry_planner_for`),
     and a re-solve goes on to its next rung.
+
+    ``plan_margins`` (m): extra clearance of the first plan (tunnels and exact check,
+    :meth:`planner_for_margin`), tried in turn until a plan succeeds (its coarse path reused);
+    the dense retries add ``retry_margins`` to the margin that succeeded. The default (0,) is
+    the paper's tunnels; a larger first margin leaves a learner that imitates the expert room
+    for its errors (the default scenarios' slots leave ~5-8 cm a side).
     """
 
     planner: PlannerConfig = field(default_factory=PlannerConfig)
@@ -261,6 +267,7 @@ class ExpertConfig:
     check_growth: float = 1.5
     dense_retry: bool = True
     retry_margins: tuple[float, ...] = (0.03, 0.06)
+    plan_margins: tuple[float, ...] = (0.0,)
 
     def __post_init__(self) -> None:
         own = "ExpertConfig"
@@ -325,6 +332,16 @@ class ExpertConfig:
                 f"{own}.references must be a non-empty subset of {REFERENCE_VARIANTS}, got {self.references!r}"
             )
         object.__setattr__(self, "references", refs)
+        margins = tuple(self.plan_margins)
+        if not margins or any(
+            isinstance(m, bool) or not isinstance(m, (int, float)) or not math.isfinite(m) or m < 0
+            for m in margins
+        ):
+            raise ValueError(
+                f"{own}.plan_margins must be a non-empty sequence of finite numbers >= 0 (m), "
+                f"got {self.plan_margins!r}"
+            )
+        object.__setattr__(self, "plan_margins", tuple(float(m) for m in margins))
         for name in ("check_execution", "dense_retry", "solve_when_doomed"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{own}.{name} must be a bool, got {getattr(self, name)!r}")
@@ -365,6 +382,19 @@ class ExpertConfig:
         """The planner settings of the first dense retry (:meth:`retry_planner_for` the first
         of ``retry_margins``)."""
         return self.retry_planner_for(self.retry_margins[0])
+
+    def planner_for_margin(self, margin: float) -> PlannerConfig:
+        """The first plan's settings with ``margin`` (m) of extra clearance in the tunnels and
+        in the exact check (``planner`` itself for 0)."""
+        if margin == 0.0:
+            return self.planner
+        opt = self.optimiser
+        return self.planner.with_(
+            optimiser=opt.with_(
+                tunnel=replace(opt.tunnel, margin=opt.tunnel.margin + margin),
+                verify_margin=opt.verify_margin + margin,
+            )
+        )
 
     def retry_planner_for(self, margin: float) -> PlannerConfig:
         """The planner settings of a dense retry: twice the elements and boxes, and ``margin``
@@ -771,6 +801,7 @@ class _Tracker:
         self.n_replans = 0
         self.n_replan_failures = 0
         self.rung_counts = dict.fromkeys(REPLAN_RUNGS, 0)
+        self.margin = 0.0  # the first plan's extra clearance (of plan_margins)
         self.predicted_safe = False
         self.attempts: list[tuple[str, str, float]] = []
         self.checked_dev = 0.0
@@ -800,7 +831,16 @@ class _Tracker:
         if not np.allclose(state, scen.start.state, atol=1e-9):
             task = replace(scen, start=Configuration(*state))
         cfg = self.config
-        res = plan(task, cfg.planning_vehicle(vehicle), cfg.planner, stage="full")
+        res = None
+        for extra in cfg.plan_margins:  # the first margin whose plan succeeds
+            pc = cfg.planner_for_margin(extra)
+            if res is None or res.coarse is None:
+                res = plan(task, cfg.planning_vehicle(vehicle), pc, stage="full")
+            else:  # the same coarse path (the hybrid A* search is deterministic)
+                res = self._reoptimise(task, res, pc, "margin")
+            if res.success:
+                break
+        self.margin = extra
         self.result = res
         if not res.success:
             self.failed = True
@@ -811,7 +851,7 @@ class _Tracker:
             # (the Euler chords' headings then differ half as much from the smooth car's) and
             # with each of retry_margins of clearance in the tunnels and the exact check
             for margin in cfg.retry_margins:
-                res2 = self._dense_retry(task, res, margin)
+                res2 = self._dense_retry(task, res, extra + margin)
                 if res2.success:
                     best2 = self._commit(res2.trajectory, t, res2.tunnels, "plan (dense)", state)
                     if best2 is None:
@@ -830,8 +870,17 @@ class _Tracker:
         have). Returns a PlanResult whose times add up both calls."""
         cfg = self.config
         dense = cfg.retry_planner_for(cfg.retry_margins[0] if margin is None else margin)
+        return self._reoptimise(task, res, dense, "dense_retry")
+
+    def _reoptimise(
+        self, task: Scenario, res: PlanResult, pc: PlannerConfig, name: str
+    ) -> PlanResult:
+        """``res``'s coarse path optimised again with the settings ``pc`` (a plan() from
+        scratch where ``res`` has no coarse path), with ``pc``'s whole time budget; the
+        PlanResult's times add up both calls (the new one under ``name``)."""
+        cfg = self.config
         if res.coarse is None:
-            return plan(task, cfg.planning_vehicle(self.base.vehicle), dense, stage="full")
+            return plan(task, cfg.planning_vehicle(self.base.vehicle), pc, stage="full")
         t0 = time.perf_counter()
         # in the planner's own local frame (start at the origin), as plan() does
         local = task.to_local()
@@ -840,13 +889,13 @@ class _Tracker:
             local,
             res.coarse.shifted(-dx, -dy),
             vehicle=cfg.planning_vehicle(self.base.vehicle),
-            config=dense.optimiser_config(),
-            deadline=t0 + dense.time_budget,
+            config=pc.optimiser_config(),
+            deadline=t0 + pc.time_budget,
         )
         spent = time.perf_counter() - t0
         shift = np.array([dx, dy])
         times = dict(res.times)
-        times["dense_retry"] = spent
+        times[name] = times.get(name, 0.0) + spent
         times["total"] = float(res.times.get("total", 0.0)) + spent
         return replace(
             res,
@@ -856,7 +905,7 @@ class _Tracker:
             failed_stage=out.failed_stage,
             message=out.message,
             times=times,
-            info={**dict(res.info), "dense_retry": True},
+            info={**dict(res.info), name: True},
         )
 
     # ---------------------------------------------------------------- plans

@@ -1,0 +1,127 @@
+"""The time-free DAgger labeller: the plan point nearest the car, the tracking law there, the
+same label for the same state at any time, the expert's own answer outside the tube."""
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import tunnelpark_gym  # noqa: F401  (registers the ids)
+from tunnelpark_gym.expert import PlannerExpert, Reference
+from tunnelpark_gym.labeller import LabellerConfig, PlanFollowLabeller, interpolated, match
+
+
+def _line_reference(n: int = 40, v: float = 1.0, dt: float = 0.1, stand: int = 0) -> Reference:
+    """A straight reference along x at speed v after ``stand`` steps at rest at the origin."""
+    xs = np.concatenate([np.zeros(stand), np.arange(n + 1 - stand) * v * dt])
+    vs = np.concatenate([np.zeros(stand), np.full(n + 1 - stand, v)])
+    states = np.zeros((n + 1, 5))
+    states[:, 0], states[:, 3] = xs, vs
+    controls = np.zeros((n, 2))
+    gains = np.arange(n, dtype=float)[:, None, None] * np.ones((n, 2, 5))
+    return Reference(None, 0.0, dt, states, controls, gains, (), "test")
+
+
+def test_match_is_the_projection_on_the_reference():
+    ref = _line_reference()
+    cfg = LabellerConfig()
+    # P at x = 1.23 m, 5 cm beside the line, at the reference's speed: 0.3 of the way 12 -> 13
+    i, lam = match(ref, np.array([1.23, 0.05, 0.0, 1.0, 0.0]), 10, cfg)
+    assert i == 12 and lam == pytest.approx(0.3, abs=1e-9)
+    s, u, g = interpolated(ref, i, lam)
+    assert s[0] == pytest.approx(1.23) and s[1] == 0.0
+    assert np.allclose(g, 12.0)  # the gain of the nearer step, 12
+    # only the window around the last match is searched: far ahead is out of reach
+    i, _ = match(ref, np.array([3.9, 0.0, 0.0, 1.0, 0.0]), 0, cfg)
+    assert i == cfg.ahead
+    i, _ = match(ref, np.array([0.0, 0.0, 0.0, 1.0, 0.0]), 20, cfg)
+    assert i == 20 - cfg.back
+
+
+def test_a_standstill_matches_its_last_step():
+    """The reference stands still for 6 steps, then moves: a car at rest there is matched to
+    the last standing step (whose control moves on), not to the first (whose control is 0)."""
+    ref = _line_reference(stand=6)
+    i, lam = match(ref, np.zeros(5), 0, LabellerConfig())
+    assert (i, lam) == (5, 0.0)
+
+
+def test_config_rejects_bad_values():
+    for bad in ({"back": -1}, {"ahead": 1.5}, {"tube_position": 0.0}, {"heading_weight": -1.0},
+                {"speed_weight": math.nan}, {"back": True}):  # fmt: skip
+        with pytest.raises(ValueError, match="LabellerConfig"):
+            LabellerConfig(**bad)
+    env = gym.make("TunnelPark-v0")
+    with pytest.raises(ValueError, match="LabellerConfig"):
+        PlanFollowLabeller(env, config={"back": 3})
+
+
+@pytest.fixture(scope="module")
+def prepared():
+    PlannerExpert.prepare()
+
+
+@pytest.mark.parametrize("family, seed", [("perpendicular", 11), ("parallel", 4)])
+def test_on_the_plan_the_labels_are_the_experts(prepared, family, seed):
+    """Driven by the clock's tracking law on the labeller's plan (the expert's "track"
+    decision, written out here), the car is where the clock says: the labeller's label is that
+    action (to the car's few mm of tracking error and the point between grid steps) wherever
+    the reference moves; where it stands still the labeller does not wait out the clock. The
+    car parks."""
+    env = gym.make("TunnelPark-v0")
+    base = env.unwrapped
+    lab = PlanFollowLabeller(env)
+    obs, _ = env.reset(seed=seed, options={"family": family})
+    lab.predict(obs)
+    ref = lab.expert.reference()
+    diffs = []
+    for _ in range(400):
+        b, _ = lab.predict(obs)
+        assert lab.info["decision"] == "follow"
+        j = ref.index(base.time)
+        err = base.state - ref.states[j]
+        err[2] = (err[2] + math.pi) % (2 * math.pi) - math.pi
+        a = base.control_to_action(ref.controls[j] - ref.gains[j] @ err)
+        if np.abs(ref.states[j + 1] - ref.states[j]).max() > 0:
+            diffs.append(np.abs(a - b).max())
+        obs, _, term, trunc, info = env.step(a)
+        if term or trunc:
+            break
+    assert info["is_success"]
+    assert lab.expert.reference() is ref  # no re-solve: the car stayed on the plan
+    diffs = np.array(diffs)
+    assert len(diffs) > 30
+    assert np.median(diffs) < 0.01 and np.percentile(diffs, 90) < 0.05
+
+
+def test_the_same_state_gets_the_same_label_at_any_time(prepared):
+    """A learner that waits at the start for 2 s: the expert's clock has run on (it re-solves
+    or asks to catch up); the labeller's answer is the one it gave at t = 0."""
+    env = gym.make("TunnelPark-v0")
+    lab = PlanFollowLabeller(env)
+    obs, _ = env.reset(seed=3, options={"family": "parallel"})
+    first, _ = lab.predict(obs)
+    ref = lab.expert.reference()
+    assert np.abs(first).max() > 0.0  # the plan starts moving
+    for _ in range(20):
+        obs, *_ = env.step(np.zeros(2, np.float32))  # the car stays at rest where it started
+    assert env.unwrapped.time == pytest.approx(2.0)
+    later, _ = lab.predict(obs)
+    assert lab.info["decision"] == "follow"
+    np.testing.assert_allclose(later, first, atol=1e-6)
+    # the expert by the clock: 2 s behind its plan, a different answer
+    clock = ref.index(env.unwrapped.time)
+    assert np.hypot(*(env.unwrapped.state[:2] - ref.states[clock, :2])) > 0.3
+
+
+def test_outside_the_tube_the_expert_answers(prepared):
+    env = gym.make("TunnelPark-v0")
+    lab = PlanFollowLabeller(env, config=LabellerConfig(tube_position=0.05))
+    obs, _ = env.reset(seed=3, options={"family": "perpendicular"})
+    lab.predict(obs)
+    for _ in range(15):  # full steer and throttle: off the plan
+        obs, *_ = env.step(np.array([1.0, 1.0], np.float32))
+    lab.predict(obs)
+    assert lab.info["decision"] != "follow"
+    assert lab.counts["expert"] == 1 and lab.counts["follow"] == 1

@@ -1,0 +1,219 @@
+"""Time-free expert labels for DAgger: the expert's tracking law at the plan point nearest the car.
+
+:class:`~tunnelpark_gym.expert.PlannerExpert` tracks its plan in *time*: its action at step k
+is ``u_ff(t_k) - K_k (s - s_ref(t_k))``. When the expert drives, the car is where the clock
+says and this is the best it can do. When a learner drives (DAgger), the car is usually behind
+or ahead of the plan's clock: the time-indexed label then says "catch up" (or "wait"), and past
+the expert's thresholds the expert re-solves and answers with a new manoeuvre. Both depend on
+the episode's history (the clock, earlier re-solves), not on the state the learner sees, so the
+same observation gets different labels in different episodes, which a memoryless policy cannot
+fit (measured: DAgger's aggregate action error rose from 0.054 to 0.149 over three rounds).
+
+:class:`PlanFollowLabeller` answers with the same tracking law, indexed by *where the car is*:
+
+    sigma* = argmin_sigma  |P - P_ref(sigma)| + w_h |theta - theta_ref(sigma)|
+                           + w_v |v - v_ref(sigma)| + w_phi |phi - phi_ref(sigma)|
+
+over the reference steps in a window around the last match (``back`` steps behind, ``ahead``
+in front: the match progresses along the plan and does not jump to a far part of it that
+passes near), refined to a point between two steps by projecting P on the segment to the
+neighbouring step, and
+
+    u = u_ff(k) - K(k) (s - s_ref(sigma*))
+
+with ``s_ref`` interpolated linearly between the grid steps that hold sigma*, and the
+feed-forward and gain of the nearer of them, k (as the clock's tracker rounds its time). Near the plan this
+is a function of the car's state and the episode's first plan (itself a function of the
+scenario), so labels agree between episodes; on the plan it is the expert's own action (the
+clock and the match coincide). Outside the tube (``tube_position`` m or ``tube_heading`` rad
+from the matched point) the label is the expert's own answer (its ladder of re-solves), and
+the match restarts on whatever reference the expert then holds.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields, replace
+from typing import Any
+
+import numpy as np
+
+from .expert import ExpertConfig, PlannerExpert, Reference
+
+
+@dataclass(frozen=True)
+class LabellerConfig:
+    """Settings of :class:`PlanFollowLabeller` (see the module doc); a bad value raises
+    ``ValueError``. Weights in m per rad (``heading_weight``, ``steer_weight``) and m per m/s
+    (``speed_weight``); window in reference steps; tube in m and rad."""
+
+    heading_weight: float = 1.0
+    speed_weight: float = 0.2
+    steer_weight: float = 0.3
+    back: int = 5
+    ahead: int = 30
+    tube_position: float = 0.5
+    tube_heading: float = 0.35
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.name in ("back", "ahead"):
+                if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+                    raise ValueError(f"LabellerConfig.{f.name} must be an integer >= 0, got {v!r}")
+            else:
+                ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                if not ok or v < 0 or (f.name.startswith("tube") and v == 0):
+                    raise ValueError(
+                        f"LabellerConfig.{f.name} must be a finite number "
+                        f"{'> 0' if f.name.startswith('tube') else '>= 0'}, got {v!r}"
+                    )
+
+
+def _wrap(a):
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def match(ref: Reference, state: np.ndarray, around: int, cfg: LabellerConfig) -> tuple[int, float]:
+    """The point of ``ref`` nearest ``state`` (module doc): ``(i, lam)`` for the point
+    ``lam`` of the way from step ``i`` to step ``i + 1`` (``0 <= lam < 1``), searched among the
+    steps ``around - back .. around + ahead``."""
+    m = ref.n_steps  # steps 0..m-1 have controls (and gains)
+    lo = min(max(0, around - cfg.back), m - 1)
+    hi = min(m - 1, max(around, 0) + cfg.ahead)
+    rs = ref.states[lo : hi + 1]
+    d = (
+        np.hypot(rs[:, 0] - state[0], rs[:, 1] - state[1])
+        + cfg.heading_weight * np.abs(_wrap(rs[:, 2] - state[2]))
+        + cfg.speed_weight * np.abs(rs[:, 3] - state[3])
+        + cfg.steer_weight * np.abs(rs[:, 4] - state[4])
+    )
+    # the last of equally near steps: where the reference stands still (the plan's start, a
+    # standstill before it moves on) the match must move on with the clock's controls
+    i = lo + int(np.flatnonzero(d <= d.min() + 1e-6)[-1])
+    # refine: P projected on the segment to the next step, or else on the one from the previous
+    best = (i, 0.0)
+    for a in (i, i - 1):
+        if a < 0 or a + 1 > m - 1:
+            continue
+        p0, p1 = ref.states[a, :2], ref.states[a + 1, :2]
+        seg = p1 - p0
+        n2 = float(seg @ seg)
+        if n2 < 1e-12:
+            continue
+        lam = float((state[:2] - p0) @ seg / n2)
+        if 0.0 < lam < 1.0:
+            best = (a, lam)
+            break
+    return best
+
+
+def interpolated(ref: Reference, i: int, lam: float) -> tuple[np.ndarray, np.ndarray, Any]:
+    """Reference state at ``lam`` of the way from step ``i`` to ``i + 1`` (linear), with the
+    feed-forward control and gain (or None) of the nearer of the two steps: what the clock's
+    tracker applies when the car is there (it holds step k's control from ``t0 + (k - 1/2) dt``
+    to ``t0 + (k + 1/2) dt``)."""
+    s = ref.states[i] if lam == 0.0 else (1.0 - lam) * ref.states[i] + lam * ref.states[i + 1]
+    k = i + 1 if lam > 0.5 else i
+    return s, ref.controls[k], None if ref.gains is None else ref.gains[k]
+
+
+class PlanFollowLabeller:
+    """Labels of the expert's tracking law at the plan point nearest the car (module doc).
+
+    ``PlanFollowLabeller(env, expert_config=None, config=None)`` for one made env; SB3's
+    ``predict(obs, state=None, episode_start=None, deterministic=True) -> (action, state)``
+    like :class:`~tunnelpark_gym.expert.PlannerExpert` (which it wraps and which plans the
+    episode and answers outside the tube). :attr:`info` is the expert's info with
+    ``decision="follow"``, ``reference_step`` (the match) and the errors against the matched
+    point for the followed labels. :attr:`counts` counts the labels of each kind this episode.
+    """
+
+    def __init__(self, env, expert_config: ExpertConfig | None = None,
+                 config: LabellerConfig | None = None):  # fmt: skip
+        self.config = LabellerConfig() if config is None else config
+        if not isinstance(self.config, LabellerConfig):
+            raise ValueError(f"config must be a LabellerConfig, got {type(config).__name__}")
+        self.expert = PlannerExpert(env, expert_config)
+        if self.expert.n_envs != 1:
+            raise ValueError("PlanFollowLabeller labels one env")
+        self._tr = self.expert._trackers[0]
+        self._ref: Reference | None = None
+        self._around = 0
+        self._info: dict[str, Any] = {}
+        self.counts = {"follow": 0, "expert": 0}
+
+    @staticmethod
+    def prepare(config: ExpertConfig | None = None) -> float:
+        return PlannerExpert.prepare(config)
+
+    @property
+    def info(self) -> dict[str, Any]:
+        return self._info
+
+    def reset(self) -> None:
+        self.expert.reset()
+        self._tr = self.expert._trackers[0]
+        self._ref = None
+
+    def _new_query(self) -> bool:
+        tr, base = self._tr, self._tr.base
+        t = float(base.time)
+        return (
+            tr.scenario is not base.scenario
+            or tr.last_t is None
+            or t < tr.last_t - 1e-9
+            or tr.ref is None
+            or tr.failed
+        )
+
+    def _expert(self, observation) -> np.ndarray:
+        action, _ = self.expert.predict(observation)
+        self._info = dict(self.expert.info)
+        self.counts["expert"] += 1
+        return action
+
+    def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
+        """The label for the env's current state (see the class doc)."""
+        tr = self._tr
+        if self._new_query():  # a new episode: the expert plans it (or fails)
+            self.counts = {"follow": 0, "expert": 0}
+            self._ref = None
+            action = self._expert(observation)
+            if tr.failed or tr.ref is None:
+                return action, state
+            self.counts["expert"] -= 1  # the label is the one below
+        base = tr.base
+        car = base.state
+        t = float(base.time)
+        ref = tr.ref
+        if ref is not self._ref:  # a new plan of the expert's: start matching at its clock
+            self._ref, self._around = ref, ref.index(t)
+        cfg = self.config
+        i, lam = match(ref, car, self._around, cfg)
+        s_ref, u, gain = interpolated(ref, i, lam)
+        err = car - s_ref
+        err[2] = _wrap(err[2])
+        pos_err = math.hypot(err[0], err[1])
+        if pos_err > cfg.tube_position or abs(err[2]) > cfg.tube_heading:
+            # outside the tube: the expert's own answer (first re-timed to the match, so that
+            # its ladder starts from the plan point nearest the car)
+            tr.ref = replace(ref, t0=t - i * ref.dt)
+            self._ref = None
+            return self._expert(observation), state
+        self._around = i
+        u = u.copy()
+        if gain is not None:
+            u -= gain @ err
+        action = base.control_to_action(u)
+        info = dict(tr.info)
+        info.update(
+            decision="follow", rung=None, tracking_error=float(pos_err),
+            heading_error=float(abs(err[2])), reference_step=int(i),
+        )  # fmt: skip
+        self._info = info
+        self.counts["follow"] += 1
+        return action, state
+
+    def __call__(self, observation):
+        return self.predict(observation)[0]
