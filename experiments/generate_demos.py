@@ -2,7 +2,7 @@
 
     python -m experiments.generate_demos --family F --episodes N --seed S --out DIR
         [--workers K] [--ray ADDRESS] [--difficulty 0.5] [--noise SIGMA] [--keep-failed]
-        [--overwrite] [--no-progress]
+        [--plan-margins M [M ...]] [--overwrite] [--no-progress]
 
 Episode i is the expert (:class:`tunnelpark_gym.expert.PlannerExpert`) in
 ``gym.make("TunnelPark-v0", family=F, difficulty=D)`` reset with seed S + i, whatever the
@@ -17,6 +17,11 @@ recovers from small errors. The dataset's ``actions`` are the executed (noisy) o
 recovered env replays the episode from them); the LABELS are the expert's clean actions, in
 ``infos["expert_action"]``: row k + 1 holds the clean action of step k (row 0 repeats step
 0's), which :func:`experiments.learning.load_minari` trains on.
+
+``--plan-margins M ...`` (m): the expert's first plan keeps the first of these extra
+clearances that gives a plan (:attr:`tunnelpark_gym.expert.ExpertConfig.plan_margins`): a
+learner that imitates a plan with 10 cm to spare may err by a few cm; the paper's tunnels
+(the default, 0) leave the car a few cm in the default slots.
 
 Kept: the episodes in which the expert parked (with ``--keep-failed`` also those that ended in a
 collision or a time-out). Rejected, counted and reported (never silently dropped): episodes

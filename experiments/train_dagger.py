@@ -5,7 +5,7 @@
         [--noise SIGMA]
         [--beta0 B --beta-decay D] [--epochs E --epochs-per-round E2] [--from-scratch]
         [--workers K] [--max-episode-steps 300] [--label-budget 60] [--difficulty 0.5]
-        [--eval-episodes N]
+        [--eval-episodes N] [--labels expert|follow] [--plan-margins M [M ...]]
         [--overwrite] [BC and network options of train_bc]
 
 Round 0 trains on the initial data: the ``--init-dataset`` Minari datasets / ``.npz`` files,
@@ -94,7 +94,12 @@ class DaggerConfig:
     a re-fitted observation normaliser) every round, ``eval_episodes`` validation episodes per
     family for each round's policy. Every visited state of rounds >= 1 is kept, also in
     rollouts that ended in a collision; round 0 keeps the successful expert episodes (all of
-    them with ``noise > 0``: the labels stay the expert's)."""
+    them with ``noise > 0``: the labels stay the expert's). ``labels`` (:data:`experiments.
+    learning.LABELLERS`): ``"expert"`` labels with the expert's own actions (tracking by the
+    clock, re-solves off the plan), ``"follow"`` with its tracking law at the plan point
+    nearest the car (:mod:`tunnelpark_gym.labeller`: the same label for the same state in any
+    episode); ``plan_margins``: the labelling expert's first-plan clearances
+    (:attr:`tunnelpark_gym.expert.ExpertConfig.plan_margins`; use the demonstrations' own)."""
 
     families: tuple[str, ...] = ("parallel", "perpendicular")
     rounds: int = 6
