@@ -167,10 +167,10 @@ class PlanFollowLabeller:
             or tr.failed
         )
 
-    def _expert(self, observation) -> np.ndarray:
+    def _expert(self, observation, count: bool = True) -> np.ndarray:
         action, _ = self.expert.predict(observation)
         self._info = dict(self.expert.info)
-        self.counts["expert"] += 1
+        self.counts["expert"] += int(count)
         return action
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
@@ -179,10 +179,11 @@ class PlanFollowLabeller:
         if self._new_query():  # a new episode: the expert plans it (or fails)
             self.counts = {"follow": 0, "expert": 0}
             self._ref = None
-            action = self._expert(observation)
+            action = self._expert(observation, count=False)
             if tr.failed or tr.ref is None:
+                self.counts["expert"] += 1
                 return action, state
-            self.counts["expert"] -= 1  # the label is the one below
+            # the label is the follow law below
         base = tr.base
         car = base.state
         t = float(base.time)
