@@ -166,15 +166,17 @@ class DaggerConfig:
             raise ValueError(
                 f"{own}.labels must be one of {sorted(LABELLERS)}, got {self.labels!r}"
             )
-        margins = tuple(self.plan_margins)
-        if not margins or any(
-            isinstance(m, bool) or not isinstance(m, (int, float)) or not 0.0 <= m <= 1.0
-            for m in margins
-        ):
+        from tunnelpark_gym.expert import ExpertConfig
+
+        try:  # the expert's own check (a non-empty sequence of finite numbers >= 0)
+            margins = ExpertConfig(plan_margins=self.plan_margins).plan_margins
+        except ValueError as exc:
+            raise ValueError(f"{own}: {exc}") from None
+        if max(margins) > 1.0:
             raise ValueError(
                 f"{own}.plan_margins must be numbers in [0, 1] (m), got {self.plan_margins!r}"
             )
-        object.__setattr__(self, "plan_margins", tuple(float(m) for m in margins))
+        object.__setattr__(self, "plan_margins", margins)
         if not isinstance(self.bc, BCConfig):
             raise ValueError(f"{own}.bc must be a BCConfig, got {self.bc!r}")
         if not isinstance(self.policy, PolicySpec):

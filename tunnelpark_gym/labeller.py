@@ -38,6 +38,8 @@ from typing import Any
 
 import numpy as np
 
+from planners.types import wrap_angle
+
 from .expert import ExpertConfig, PlannerExpert, Reference
 
 
@@ -70,10 +72,6 @@ class LabellerConfig:
                     )
 
 
-def _wrap(a):
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
 def match(ref: Reference, state: np.ndarray, around: int, cfg: LabellerConfig) -> tuple[int, float]:
     """The point of ``ref`` nearest ``state`` (module doc): ``(i, lam)`` for the point
     ``lam`` of the way from step ``i`` to step ``i + 1`` (``0 <= lam < 1``), searched among the
@@ -84,7 +82,7 @@ def match(ref: Reference, state: np.ndarray, around: int, cfg: LabellerConfig) -
     rs = ref.states[lo : hi + 1]
     d = (
         np.hypot(rs[:, 0] - state[0], rs[:, 1] - state[1])
-        + cfg.heading_weight * np.abs(_wrap(rs[:, 2] - state[2]))
+        + cfg.heading_weight * np.abs(wrap_angle(rs[:, 2] - state[2]))
         + cfg.speed_weight * np.abs(rs[:, 3] - state[3])
         + cfg.steer_weight * np.abs(rs[:, 4] - state[4])
     )
@@ -194,7 +192,7 @@ class PlanFollowLabeller:
         i, lam = match(ref, car, self._around, cfg)
         s_ref, u, gain = interpolated(ref, i, lam)
         err = car - s_ref
-        err[2] = _wrap(err[2])
+        err[2] = wrap_angle(err[2])
         pos_err = math.hypot(err[0], err[1])
         if pos_err > cfg.tube_position or abs(err[2]) > cfg.tube_heading:
             # outside the tube: the expert's own answer (first re-timed to the match, so that
