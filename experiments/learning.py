@@ -30,6 +30,7 @@ Units: observations and actions are the env's normalised ones (see
 from __future__ import annotations
 
 import copy
+import functools
 import json
 import math
 import multiprocessing as mp
@@ -951,21 +952,31 @@ def _default_expert(env, plan_margins: Sequence[float] = (0.0,)):
     return PlannerExpert(env, config)
 
 
-def follow_labeller(env, plan_margins: Sequence[float] = (0.0,)):
+def follow_labeller(env, plan_margins: Sequence[float] = (0.0,), replan_every: int = 0):
     """The time-free labeller (:class:`tunnelpark_gym.labeller.PlanFollowLabeller`): the
-    expert's tracking law at the plan point nearest the car (picklable, for :class:`Collector`)."""
+    expert's tracking law at the plan point nearest the car, on a plan made afresh from the
+    car's state every ``replan_every`` labels (0: the episode's first plan) (picklable, for
+    :class:`Collector`)."""
     from tunnelpark_gym.expert import ExpertConfig
-    from tunnelpark_gym.labeller import PlanFollowLabeller
+    from tunnelpark_gym.labeller import LabellerConfig, PlanFollowLabeller
 
     config = ExpertConfig(plan_margins=tuple(plan_margins))
     PlanFollowLabeller.prepare(config)
-    return PlanFollowLabeller(env, config)
+    return PlanFollowLabeller(env, config, LabellerConfig(replan_every=replan_every))
+
+
+#: labels per fresh plan of the "replan" labeller
+REPLAN_EVERY = 5
 
 
 #: DAgger's labellers by name (``factory(env, plan_margins)``): the expert as it drives
 #: (time-indexed tracking, re-solves off the plan) or its tracking law at the plan point nearest
 #: the car (:mod:`tunnelpark_gym.labeller`)
-LABELLERS: dict[str, Callable] = {"expert": _default_expert, "follow": follow_labeller}
+LABELLERS: dict[str, Callable] = {
+    "expert": _default_expert,
+    "follow": follow_labeller,
+    "replan": functools.partial(follow_labeller, replan_every=REPLAN_EVERY),
+}
 
 
 class _Worker:

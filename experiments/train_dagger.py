@@ -98,7 +98,9 @@ class DaggerConfig:
     learning.LABELLERS`): ``"expert"`` labels with the expert's own actions (tracking by the
     clock, re-solves off the plan), ``"follow"`` with its tracking law at the plan point
     nearest the car (:mod:`tunnelpark_gym.labeller`: the same label for the same state in any
-    episode); ``plan_margins``: the labelling expert's first-plan clearances
+    episode), ``"replan"`` the same law on a plan made afresh from the car's state every
+    :data:`experiments.learning.REPLAN_EVERY` labels (a state-only expert; ~10x the labelling
+    time); ``plan_margins``: the labelling expert's first-plan clearances
     (:attr:`tunnelpark_gym.expert.ExpertConfig.plan_margins`; use the demonstrations' own)."""
 
     families: tuple[str, ...] = ("parallel", "perpendicular")
@@ -513,7 +515,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--labels", choices=sorted(LABELLERS), default=d.labels,
         help="labels of the rounds' states: the expert's own actions (time-indexed tracking, "
-        "re-solves off the plan) or 'follow': its tracking law at the plan point nearest the car",
+        "re-solves off the plan), 'follow': its tracking law at the plan point nearest the car, "
+        "'replan': the same on a plan made afresh from the car's state every few labels",
     )  # fmt: skip
     p.add_argument(
         "--plan-margins", type=float, nargs="+", default=list(d.plan_margins), metavar="M",

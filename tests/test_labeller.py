@@ -125,3 +125,40 @@ def test_outside_the_tube_the_expert_answers(prepared):
     lab.predict(obs)
     assert lab.info["decision"] != "follow"
     assert lab.counts["expert"] == 1 and lab.counts["follow"] == 1
+
+
+def test_replan_every_follows_a_plan_made_from_the_car(prepared):
+    """``replan_every = 4``: the 5th label of the episode comes from a plan that starts at the
+    car's state and time (the learner drove off the first one); between replans the plan is
+    kept; a replan that fails leaves the followed plan as it was."""
+    env = gym.make("TunnelPark-v0")
+    base = env.unwrapped
+    lab = PlanFollowLabeller(env, config=LabellerConfig(replan_every=4))
+    obs, _ = env.reset(seed=3, options={"family": "perpendicular"})
+    lab.predict(obs)
+    first = lab.expert.reference()
+    for k in range(4):  # a learner slower than the plan: half its throttle, no steering
+        obs, *_ = env.step(np.array([0.3, 0.0], np.float32))
+        lab.predict(obs)
+        if k < 2:
+            assert lab.expert.reference() is first
+    new = lab.expert.reference()
+    assert new is not first and lab.counts["replan"] == 1
+    assert new.t0 == pytest.approx(base.time)
+    np.testing.assert_allclose(new.states[0], base.state, atol=1e-6)
+    assert lab.info["decision"] == "follow"
+    # a replan that fails (the planner's failure stood in for) keeps the followed plan
+    held = lab.expert.reference()
+    tr = lab.expert._trackers[0]
+    tr._new_episode, calls = (lambda *a: setattr(tr, "failed", True) or calls.append(a)), []
+    for _ in range(4):
+        obs, *_ = env.step(np.array([0.3, 0.0], np.float32))
+        lab.predict(obs)
+    assert len(calls) == 1 and lab.expert.reference() is held and not tr.failed
+    assert lab.counts["replan"] == 1
+
+
+def test_replan_every_rejects_bad_values():
+    for bad in (-1, 2.5, True):
+        with pytest.raises(ValueError, match="replan_every"):
+            LabellerConfig(replan_every=bad)

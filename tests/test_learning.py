@@ -434,10 +434,15 @@ def test_labeller_factories_are_picklable_with_their_margins():
     import functools
     import pickle
 
+    assert set(L.LABELLERS) == {"expert", "follow", "replan"}
     for name in ("expert", "follow"):
         f = functools.partial(L.LABELLERS[name], plan_margins=(0.05, 0.0))
         g = pickle.loads(pickle.dumps(f))
         assert g.func is L.LABELLERS[name] and g.keywords == {"plan_margins": (0.05, 0.0)}
+    f = functools.partial(L.LABELLERS["replan"], plan_margins=(0.05, 0.0))
+    g = pickle.loads(pickle.dumps(f))
+    assert g.func is L.follow_labeller
+    assert g.keywords == {"plan_margins": (0.05, 0.0), "replan_every": L.REPLAN_EVERY}
 
 
 # ---------------------------------------------------------------------------- RL

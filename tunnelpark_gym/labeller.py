@@ -28,6 +28,11 @@ scenario), so labels agree between episodes; on the plan it is the expert's own 
 clock and the match coincide). Outside the tube (``tube_position`` m or ``tube_heading`` rad
 from the matched point) the label is the expert's own answer (its ladder of re-solves), and
 the match restarts on whatever reference the expert then holds.
+
+With ``replan_every = k > 0`` the labels stop depending on the episode's start as well: every
+k labels the expert plans afresh from the car's state (its whole first-plan procedure) and the
+labels follow that plan, so a state's label is what the expert would do from (near) there.
+Planning from a moving car takes ~0.5-1.5 s, so this labels ~10x slower than k = 0.
 """
 
 from __future__ import annotations
@@ -47,7 +52,10 @@ from .expert import ExpertConfig, PlannerExpert, Reference
 class LabellerConfig:
     """Settings of :class:`PlanFollowLabeller` (see the module doc); a bad value raises
     ``ValueError``. Weights in m per rad (``heading_weight``, ``steer_weight``) and m per m/s
-    (``speed_weight``); window in reference steps; tube in m and rad."""
+    (``speed_weight``); window in reference steps; tube in m and rad. ``replan_every`` > 0:
+    every that many labels of an episode the expert plans afresh from the car's state (its
+    whole first-plan procedure, :attr:`ExpertConfig.plan_margins` included) and the labels
+    follow the new plan, kept only if it succeeds (0: the episode's first plan throughout)."""
 
     heading_weight: float = 1.0
     speed_weight: float = 0.2
@@ -56,11 +64,12 @@ class LabellerConfig:
     ahead: int = 30
     tube_position: float = 0.5
     tube_heading: float = 0.35
+    replan_every: int = 0
 
     def __post_init__(self) -> None:
         for f in fields(self):
             v = getattr(self, f.name)
-            if f.name in ("back", "ahead"):
+            if f.name in ("back", "ahead", "replan_every"):
                 if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
                     raise ValueError(f"LabellerConfig.{f.name} must be an integer >= 0, got {v!r}")
             else:
@@ -139,7 +148,8 @@ class PlanFollowLabeller:
         self._ref: Reference | None = None
         self._around = 0
         self._info: dict[str, Any] = {}
-        self.counts = {"follow": 0, "expert": 0}
+        self.counts = {"follow": 0, "expert": 0, "replan": 0}
+        self._n = 0  # labels this episode
 
     @staticmethod
     def prepare(config: ExpertConfig | None = None) -> float:
@@ -165,6 +175,21 @@ class PlanFollowLabeller:
             or tr.failed
         )
 
+    def _replan(self) -> None:
+        """Plan afresh from the car's state (the expert's first-plan procedure); the new plan
+        is followed from here if it succeeds, else everything stays as it was."""
+        tr, base = self._tr, self._tr.base
+        saved = dict(vars(tr))
+        tr._new_episode(base.scenario, base.state.copy(), float(base.time))
+        if tr.failed or tr.ref is None:
+            vars(tr).clear()
+            vars(tr).update(saved)
+            base.set_overlay(trajectory=tr.ref.trajectory, tunnels=tr.ref.tunnels)
+            return
+        tr.last_t, tr.last_state = saved["last_t"], saved["last_state"]
+        self._ref = None
+        self.counts["replan"] += 1
+
     def _expert(self, observation, count: bool = True) -> np.ndarray:
         action, _ = self.expert.predict(observation)
         self._info = dict(self.expert.info)
@@ -174,21 +199,25 @@ class PlanFollowLabeller:
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
         """The label for the env's current state (see the class doc)."""
         tr = self._tr
+        cfg = self.config
         if self._new_query():  # a new episode: the expert plans it (or fails)
-            self.counts = {"follow": 0, "expert": 0}
+            self.counts = {"follow": 0, "expert": 0, "replan": 0}
             self._ref = None
+            self._n = 0
             action = self._expert(observation, count=False)
             if tr.failed or tr.ref is None:
                 self.counts["expert"] += 1
                 return action, state
             # the label is the follow law below
+        elif cfg.replan_every and self._n % cfg.replan_every == 0:
+            self._replan()
+        self._n += 1
         base = tr.base
         car = base.state
         t = float(base.time)
         ref = tr.ref
         if ref is not self._ref:  # a new plan of the expert's: start matching at its clock
             self._ref, self._around = ref, ref.index(t)
-        cfg = self.config
         i, lam = match(ref, car, self._around, cfg)
         s_ref, u, gain = interpolated(ref, i, lam)
         err = car - s_ref
