@@ -2,7 +2,7 @@
 
     python -m experiments.generate_demos --family F --episodes N --seed S --out DIR
         [--workers K] [--ray ADDRESS] [--difficulty 0.5] [--noise SIGMA] [--keep-failed]
-        [--plan-margins M [M ...]] [--overwrite] [--no-progress]
+        [--plan-margins M [M ...]] [--speed-cap V] [--overwrite] [--no-progress]
 
 Episode i is the expert (:class:`tunnelpark_gym.expert.PlannerExpert`) in
 ``gym.make("TunnelPark-v0", family=F, difficulty=D)`` reset with seed S + i, whatever the
@@ -21,7 +21,8 @@ recovered env replays the episode from them); the LABELS are the expert's clean 
 ``--plan-margins M ...`` (m): the expert's first plan keeps the first of these extra
 clearances that gives a plan (:attr:`tunnelpark_gym.expert.ExpertConfig.plan_margins`): a
 learner that imitates a plan with 10 cm to spare may err by a few cm; the paper's tunnels
-(the default, 0) leave the car a few cm in the default slots.
+(the default, 0) leave the car a few cm in the default slots. ``--speed-cap V`` (m/s): the
+expert plans for at most V instead of the car's v_max (:attr:`ExpertConfig.speed_cap`).
 
 Kept: the episodes in which the expert parked (with ``--keep-failed`` also those that ended in a
 collision or a time-out). Rejected, counted and reported (never silently dropped): episodes
@@ -392,6 +393,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="extra clearance (m) of the expert's first plan, tried in turn until one succeeds "
         "(ExpertConfig.plan_margins; default 0: the paper's tunnels)",
     )  # fmt: skip
+    ap.add_argument(
+        "--speed-cap", type=float, default=None, metavar="V",
+        help="the expert plans for at most V m/s (ExpertConfig.speed_cap; default: the car's "
+        "v_max)",
+    )  # fmt: skip
     ap.add_argument("--keep-failed", action="store_true", help="also keep collisions and time-outs")
     ap.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -408,10 +414,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         expert_config = None
-        if args.plan_margins is not None:
+        if args.plan_margins is not None or args.speed_cap is not None:
             from tunnelpark_gym.expert import ExpertConfig
 
-            expert_config = ExpertConfig(plan_margins=tuple(args.plan_margins))
+            expert_config = ExpertConfig(
+                plan_margins=(0.0,) if args.plan_margins is None else tuple(args.plan_margins),
+                speed_cap=0.0 if args.speed_cap is None else args.speed_cap,
+            )
         report = generate(
             args.family,
             args.episodes,

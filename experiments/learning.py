@@ -944,15 +944,17 @@ def records_to_demos(records: Sequence[EpisodeRecord]) -> Demonstrations:
 
 
 # ------------------------------------------------------------------ worker processes
-def _default_expert(env, plan_margins: Sequence[float] = (0.0,)):
+def _default_expert(env, plan_margins: Sequence[float] = (0.0,), speed_cap: float = 0.0):
     from tunnelpark_gym.expert import ExpertConfig, PlannerExpert
 
-    config = ExpertConfig(plan_margins=tuple(plan_margins))
+    config = ExpertConfig(plan_margins=tuple(plan_margins), speed_cap=speed_cap)
     PlannerExpert.prepare(config)
     return PlannerExpert(env, config)
 
 
-def follow_labeller(env, plan_margins: Sequence[float] = (0.0,), replan_every: int = 0):
+def follow_labeller(
+    env, plan_margins: Sequence[float] = (0.0,), speed_cap: float = 0.0, replan_every: int = 0
+):
     """The time-free labeller (:class:`tunnelpark_gym.labeller.PlanFollowLabeller`): the
     expert's tracking law at the plan point nearest the car, on a plan made afresh from the
     car's state every ``replan_every`` labels (0: the episode's first plan) (picklable, for
@@ -960,7 +962,7 @@ def follow_labeller(env, plan_margins: Sequence[float] = (0.0,), replan_every: i
     from tunnelpark_gym.expert import ExpertConfig
     from tunnelpark_gym.labeller import LabellerConfig, PlanFollowLabeller
 
-    config = ExpertConfig(plan_margins=tuple(plan_margins))
+    config = ExpertConfig(plan_margins=tuple(plan_margins), speed_cap=speed_cap)
     PlanFollowLabeller.prepare(config)
     return PlanFollowLabeller(env, config, LabellerConfig(replan_every=replan_every))
 
@@ -969,7 +971,7 @@ def follow_labeller(env, plan_margins: Sequence[float] = (0.0,), replan_every: i
 REPLAN_EVERY = 5
 
 
-#: DAgger's labellers by name (``factory(env, plan_margins)``): the expert as it drives
+#: DAgger's labellers by name (``factory(env, plan_margins, speed_cap)``): the expert as it drives
 #: (time-indexed tracking, re-solves off the plan) or its tracking law at the plan point nearest
 #: the car (:mod:`tunnelpark_gym.labeller`)
 LABELLERS: dict[str, Callable] = {

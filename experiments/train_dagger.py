@@ -101,7 +101,9 @@ class DaggerConfig:
     episode), ``"replan"`` the same law on a plan made afresh from the car's state every
     :data:`experiments.learning.REPLAN_EVERY` labels (a state-only expert; ~10x the labelling
     time); ``plan_margins``: the labelling expert's first-plan clearances
-    (:attr:`tunnelpark_gym.expert.ExpertConfig.plan_margins`; use the demonstrations' own)."""
+    (:attr:`tunnelpark_gym.expert.ExpertConfig.plan_margins`; use the demonstrations' own),
+    ``speed_cap`` its plans' speed limit (:attr:`~tunnelpark_gym.expert.ExpertConfig.speed_cap`,
+    m/s, 0: the car's v_max; use the demonstrations' own)."""
 
     families: tuple[str, ...] = ("parallel", "perpendicular")
     rounds: int = 6
@@ -122,6 +124,7 @@ class DaggerConfig:
     label_budget: float = 60.0
     labels: str = "expert"
     plan_margins: tuple[float, ...] = (0.0,)
+    speed_cap: float = 0.0
 
     def __post_init__(self) -> None:
         from tunnelpark_gym.scenarios import FAMILIES
@@ -170,8 +173,9 @@ class DaggerConfig:
             )
         from tunnelpark_gym.expert import ExpertConfig
 
-        try:  # the expert's own check (a non-empty sequence of finite numbers >= 0)
-            margins = ExpertConfig(plan_margins=self.plan_margins).plan_margins
+        try:  # the expert's own checks (margins: a non-empty sequence of finite numbers >= 0)
+            checked = ExpertConfig(plan_margins=self.plan_margins, speed_cap=self.speed_cap)
+            margins = checked.plan_margins
         except ValueError as exc:
             raise ValueError(f"{own}: {exc}") from None
         if max(margins) > 1.0:
@@ -179,6 +183,7 @@ class DaggerConfig:
                 f"{own}.plan_margins must be numbers in [0, 1] (m), got {self.plan_margins!r}"
             )
         object.__setattr__(self, "plan_margins", margins)
+        object.__setattr__(self, "speed_cap", checked.speed_cap)
         if not isinstance(self.bc, BCConfig):
             raise ValueError(f"{own}.bc must be a BCConfig, got {self.bc!r}")
         if not isinstance(self.policy, PolicySpec):
@@ -523,6 +528,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="extra clearance (m) of the labelling expert's first plan, tried in turn "
         "(ExpertConfig.plan_margins)",
     )  # fmt: skip
+    p.add_argument(
+        "--speed-cap", type=float, default=d.speed_cap, metavar="V",
+        help="the labelling expert plans for at most V m/s (ExpertConfig.speed_cap; 0: the "
+        "car's v_max)",
+    )  # fmt: skip
     add_fit_arguments(p)
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--no-progress", action="store_true")
@@ -556,6 +566,7 @@ def main(argv: list[str] | None = None) -> int:
             label_budget=args.label_budget,
             labels=args.labels,
             plan_margins=tuple(args.plan_margins),
+            speed_cap=args.speed_cap,
             bc=bc,
             policy=policy,
         )
@@ -595,7 +606,9 @@ def main(argv: list[str] | None = None) -> int:
         evaluate_fn = _evaluate_with_experiments(config.difficulty, args.workers)
     t0 = time.perf_counter()
     env_kwargs = {"max_episode_steps": config.max_episode_steps}
-    factory = functools.partial(LABELLERS[config.labels], plan_margins=config.plan_margins)
+    factory = functools.partial(
+        LABELLERS[config.labels], plan_margins=config.plan_margins, speed_cap=config.speed_cap
+    )
     with Collector(args.workers, env_kwargs, factory) as collector:
         stats = run_dagger(
             config, out, collector, init, evaluate_fn, not args.no_progress, command, init_model

@@ -577,3 +577,34 @@ def test_the_first_plan_keeps_the_first_margin_that_succeeds():
             break
     assert far._trackers[0].margin == 0.0 and info["is_success"]
     assert far.plan_result().info.get("margin")  # the 0 m plan optimised the same coarse path
+
+
+def test_speed_cap_validates_and_limits_the_plans_speed():
+    """speed_cap = 1.2 m/s: the planner is given a car with that v_max (the others' limits as
+    without it), the plan never exceeds it, and the capped expert still parks (in more steps
+    than the uncapped one on the same scenario)."""
+    for bad in (-0.5, math.inf, math.nan, True, "1"):
+        with pytest.raises(ValueError, match="speed_cap"):
+            ExpertConfig(speed_cap=bad)
+    env = gym.make("TunnelPark-v0", family="perpendicular")
+    veh = env.unwrapped.vehicle
+    assert ExpertConfig().planning_vehicle(veh).v_max == veh.v_max
+    capped = ExpertConfig(speed_cap=1.2).planning_vehicle(veh)
+    plain = ExpertConfig().planning_vehicle(veh)
+    assert capped.v_max == 1.2 and capped.a_max == plain.a_max
+    assert ExpertConfig(speed_cap=9.0).planning_vehicle(veh).v_max == veh.v_max
+    steps = {}
+    for cap in (0.0, 1.2):
+        obs, _ = env.reset(seed=1)
+        expert = PlannerExpert(env, ExpertConfig(speed_cap=cap))
+        for k in range(600):
+            a, _ = expert.predict(obs)
+            obs, _, term, trunc, info = env.step(a)
+            if term or trunc:
+                break
+        assert info["is_success"]
+        steps[cap] = k
+        if cap:
+            v = expert.plan_result().trajectory.states[:, 3]
+            assert np.abs(v).max() <= 1.2 + 1e-6
+    assert steps[1.2] > steps[0.0]

@@ -219,7 +219,8 @@ class ExpertConfig:
     :meth:`planner_for_margin`), tried in turn until a plan succeeds (its coarse path reused);
     the dense retries add ``retry_margins`` to the margin that succeeded. The default (0,) is
     the paper's tunnels; a larger first margin leaves a learner that imitates the expert room
-    for its errors (the default scenarios' slots leave ~5-8 cm a side).
+    for its errors (the default scenarios' slots leave ~5-8 cm a side). ``speed_cap`` (m/s,
+    0: none): the plans' speed limit below the car's v_max (slower demonstrations for a learner).
     """
 
     planner: PlannerConfig = field(default_factory=PlannerConfig)
@@ -268,6 +269,7 @@ class ExpertConfig:
     dense_retry: bool = True
     retry_margins: tuple[float, ...] = (0.03, 0.06)
     plan_margins: tuple[float, ...] = (0.0,)
+    speed_cap: float = 0.0
 
     def __post_init__(self) -> None:
         own = "ExpertConfig"
@@ -342,6 +344,10 @@ class ExpertConfig:
                 f"got {self.plan_margins!r}"
             )
         object.__setattr__(self, "plan_margins", tuple(float(m) for m in margins))
+        cap = self.speed_cap
+        if isinstance(cap, bool) or not isinstance(cap, (int, float)) or not 0 <= cap < math.inf:
+            raise ValueError(f"{own}.speed_cap must be a finite number >= 0 (m/s), got {cap!r}")
+        object.__setattr__(self, "speed_cap", float(cap))
         for name in ("check_execution", "dense_retry", "solve_when_doomed"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{own}.{name} must be a bool, got {getattr(self, name)!r}")
@@ -368,13 +374,16 @@ class ExpertConfig:
 
     def planning_vehicle(self, vehicle: VehicleParams) -> VehicleParams:
         """The car the planner is given: ``vehicle`` with ``authority`` times its a_max and
-        Omega_max, so that the feed-forward leaves the feedback that share of the controls."""
-        if self.authority == 1.0:
+        Omega_max, so that the feed-forward leaves the feedback that share of the controls, and
+        its v_max lowered to ``speed_cap`` when that is set (> 0)."""
+        v_max = vehicle.v_max if self.speed_cap == 0.0 else min(vehicle.v_max, self.speed_cap)
+        if self.authority == 1.0 and v_max == vehicle.v_max:
             return vehicle
         return replace(
             vehicle,
             a_max=vehicle.a_max * self.authority,
             omega_max=vehicle.omega_max * self.authority,
+            v_max=v_max,
         )
 
     @property
