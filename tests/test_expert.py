@@ -597,13 +597,14 @@ def test_speed_cap_validates_and_limits_the_plans_speed():
     for cap in (0.0, 1.2):
         obs, _ = env.reset(seed=1)
         expert = PlannerExpert(env, ExpertConfig(speed_cap=cap))
-        for k in range(600):
+        steps[cap] = 0
+        for _ in range(600):
             a, _ = expert.predict(obs)
             obs, _, term, trunc, info = env.step(a)
+            steps[cap] += 1
             if term or trunc:
                 break
         assert info["is_success"]
-        steps[cap] = k
         if cap:
             v = expert.plan_result().trajectory.states[:, 3]
             assert np.abs(v).max() <= 1.2 + 1e-6
