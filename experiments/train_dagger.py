@@ -99,7 +99,7 @@ class DaggerConfig:
     clock, re-solves off the plan), ``"follow"`` with its tracking law at the plan point
     nearest the car (:mod:`tunnelpark_gym.labeller`: the same label for the same state in any
     episode), ``"replan"`` the same law on a plan made afresh from the car's state every
-    :data:`experiments.learning.REPLAN_EVERY` labels (a state-only expert; ~10x the labelling
+    :data:`experiments.learning.REPLAN_EVERY` labels (a state-only expert; ~20x the labelling
     time); ``plan_margins``: the labelling expert's first-plan clearances
     (:attr:`tunnelpark_gym.expert.ExpertConfig.plan_margins`; use the demonstrations' own),
     ``speed_cap`` its plans' speed limit (:attr:`~tunnelpark_gym.expert.ExpertConfig.speed_cap`,

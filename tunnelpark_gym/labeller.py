@@ -32,7 +32,8 @@ the match restarts on whatever reference the expert then holds.
 With ``replan_every = k > 0`` the labels stop depending on the episode's start as well: every
 k labels the expert plans afresh from the car's state (its whole first-plan procedure) and the
 labels follow that plan, so a state's label is what the expert would do from (near) there.
-Planning from a moving car takes ~0.5-1.5 s, so this labels ~10x slower than k = 0.
+Planning from a moving car is slow: with k = 5 a perpendicular episode took a median 22 s of
+labelling (10 episodes, all parked), against about 1 s with k = 0.
 """
 
 from __future__ import annotations
