@@ -413,14 +413,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: --workers must be >= 1, got {args.workers}", file=sys.stderr)
         return 2
     try:
+        given = {}  # the ExpertConfig fields the command line sets (the rest: defaults)
+        if args.plan_margins is not None:
+            given["plan_margins"] = tuple(args.plan_margins)
+        if args.speed_cap is not None:
+            given["speed_cap"] = args.speed_cap
         expert_config = None
-        if args.plan_margins is not None or args.speed_cap is not None:
+        if given:
             from tunnelpark_gym.expert import ExpertConfig
 
-            expert_config = ExpertConfig(
-                plan_margins=(0.0,) if args.plan_margins is None else tuple(args.plan_margins),
-                speed_cap=0.0 if args.speed_cap is None else args.speed_cap,
-            )
+            expert_config = ExpertConfig(**given)
         report = generate(
             args.family,
             args.episodes,

@@ -149,6 +149,9 @@ class PlanFollowLabeller:
         self._ref: Reference | None = None
         self._around = 0
         self._info: dict[str, Any] = {}
+        self._new_counts()
+
+    def _new_counts(self) -> None:
         self.counts = {"follow": 0, "expert": 0, "replan": 0}
         self._n = 0  # labels this episode
 
@@ -185,9 +188,9 @@ class PlanFollowLabeller:
         if tr.failed or tr.ref is None:
             vars(tr).clear()
             vars(tr).update(saved)
-            base.set_overlay(trajectory=tr.ref.trajectory, tunnels=tr.ref.tunnels)
+            ref = tr.ref  # the drawn plan is the followed one again
+            base.set_overlay(ref.trajectory, ref.tunnels, f"planner expert ({ref.source})")
             return
-        tr.last_t, tr.last_state = saved["last_t"], saved["last_state"]
         self._ref = None
         self.counts["replan"] += 1
 
@@ -202,9 +205,8 @@ class PlanFollowLabeller:
         tr = self._tr
         cfg = self.config
         if self._new_query():  # a new episode: the expert plans it (or fails)
-            self.counts = {"follow": 0, "expert": 0, "replan": 0}
+            self._new_counts()
             self._ref = None
-            self._n = 0
             action = self._expert(observation, count=False)
             if tr.failed or tr.ref is None:
                 self.counts["expert"] += 1
