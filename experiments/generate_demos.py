@@ -2,7 +2,7 @@
 
     python -m experiments.generate_demos --family F --episodes N --seed S --out DIR
         [--workers K] [--ray ADDRESS] [--difficulty 0.5] [--noise SIGMA] [--keep-failed]
-        [--plan-margins M [M ...]] [--speed-cap V] [--overwrite] [--no-progress]
+        [--plan-margins M [M ...]] [--speed-cap V] [--coarse-margins] [--overwrite] [--no-progress]
 
 Episode i is the expert (:class:`tunnelpark_gym.expert.PlannerExpert`) in
 ``gym.make("TunnelPark-v0", family=F, difficulty=D)`` reset with seed S + i, whatever the
@@ -398,6 +398,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="the expert plans for at most V m/s (ExpertConfig.speed_cap; default: the car's "
         "v_max)",
     )  # fmt: skip
+    ap.add_argument(
+        "--coarse-margins", action="store_true",
+        help="the hybrid A* search of each plan margin grows the car by that margin too "
+        "(ExpertConfig.coarse_margins: the plans then keep margins the 5 cm search path cannot)",
+    )  # fmt: skip
     ap.add_argument("--keep-failed", action="store_true", help="also keep collisions and time-outs")
     ap.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -418,6 +423,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             given["plan_margins"] = tuple(args.plan_margins)
         if args.speed_cap is not None:
             given["speed_cap"] = args.speed_cap
+        if args.coarse_margins:
+            given["coarse_margins"] = True
         expert_config = None
         if given:
             from tunnelpark_gym.expert import ExpertConfig

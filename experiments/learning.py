@@ -944,16 +944,27 @@ def records_to_demos(records: Sequence[EpisodeRecord]) -> Demonstrations:
 
 
 # ------------------------------------------------------------------ worker processes
-def _default_expert(env, plan_margins: Sequence[float] = (0.0,), speed_cap: float = 0.0):
+def _default_expert(
+    env,
+    plan_margins: Sequence[float] = (0.0,),
+    speed_cap: float = 0.0,
+    coarse_margins: bool = False,
+):
     from tunnelpark_gym.expert import ExpertConfig, PlannerExpert
 
-    config = ExpertConfig(plan_margins=tuple(plan_margins), speed_cap=speed_cap)
+    config = ExpertConfig(
+        plan_margins=tuple(plan_margins), speed_cap=speed_cap, coarse_margins=coarse_margins
+    )
     PlannerExpert.prepare(config)
     return PlannerExpert(env, config)
 
 
 def follow_labeller(
-    env, plan_margins: Sequence[float] = (0.0,), speed_cap: float = 0.0, replan_every: int = 0
+    env,
+    plan_margins: Sequence[float] = (0.0,),
+    speed_cap: float = 0.0,
+    replan_every: int = 0,
+    coarse_margins: bool = False,
 ):
     """The time-free labeller (:class:`tunnelpark_gym.labeller.PlanFollowLabeller`): the
     expert's tracking law at the plan point nearest the car, on a plan made afresh from the
@@ -962,7 +973,9 @@ def follow_labeller(
     from tunnelpark_gym.expert import ExpertConfig
     from tunnelpark_gym.labeller import LabellerConfig, PlanFollowLabeller
 
-    config = ExpertConfig(plan_margins=tuple(plan_margins), speed_cap=speed_cap)
+    config = ExpertConfig(
+        plan_margins=tuple(plan_margins), speed_cap=speed_cap, coarse_margins=coarse_margins
+    )
     PlanFollowLabeller.prepare(config)
     return PlanFollowLabeller(env, config, LabellerConfig(replan_every=replan_every))
 
@@ -971,7 +984,7 @@ def follow_labeller(
 REPLAN_EVERY = 5
 
 
-#: DAgger's labellers by name (``factory(env, plan_margins, speed_cap)``): the expert as it drives
+#: DAgger's labellers by name (``factory(env, plan_margins, speed_cap, coarse_margins=...)``): the expert as it drives
 #: (time-indexed tracking, re-solves off the plan) or its tracking law at the plan point nearest
 #: the car (:mod:`tunnelpark_gym.labeller`)
 LABELLERS: dict[str, Callable] = {

@@ -103,7 +103,9 @@ class DaggerConfig:
     time); ``plan_margins``: the labelling expert's first-plan clearances
     (:attr:`tunnelpark_gym.expert.ExpertConfig.plan_margins`; use the demonstrations' own),
     ``speed_cap`` its plans' speed limit (:attr:`~tunnelpark_gym.expert.ExpertConfig.speed_cap`,
-    m/s, 0: the car's v_max; use the demonstrations' own)."""
+    m/s, 0: the car's v_max; use the demonstrations' own), ``coarse_margins`` whether its search
+    grows the car by the plan margin too (:attr:`~tunnelpark_gym.expert.ExpertConfig.
+    coarse_margins`; use the demonstrations' own)."""
 
     families: tuple[str, ...] = ("parallel", "perpendicular")
     rounds: int = 6
@@ -125,6 +127,7 @@ class DaggerConfig:
     labels: str = "expert"
     plan_margins: tuple[float, ...] = (0.0,)
     speed_cap: float = 0.0
+    coarse_margins: bool = False
 
     def __post_init__(self) -> None:
         from tunnelpark_gym.scenarios import FAMILIES
@@ -174,7 +177,11 @@ class DaggerConfig:
         from tunnelpark_gym.expert import ExpertConfig
 
         try:  # the expert's own checks (margins: a non-empty sequence of finite numbers >= 0)
-            checked = ExpertConfig(plan_margins=self.plan_margins, speed_cap=self.speed_cap)
+            checked = ExpertConfig(
+                plan_margins=self.plan_margins,
+                speed_cap=self.speed_cap,
+                coarse_margins=self.coarse_margins,
+            )
             margins = checked.plan_margins
         except ValueError as exc:
             raise ValueError(f"{own}: {exc}") from None
@@ -533,6 +540,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="the labelling expert plans for at most V m/s (ExpertConfig.speed_cap; 0: the "
         "car's v_max)",
     )  # fmt: skip
+    p.add_argument(
+        "--coarse-margins", action="store_true",
+        help="the labelling expert's search grows the car by the plan margin too "
+        "(ExpertConfig.coarse_margins)",
+    )  # fmt: skip
     add_fit_arguments(p)
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--no-progress", action="store_true")
@@ -567,6 +579,7 @@ def main(argv: list[str] | None = None) -> int:
             labels=args.labels,
             plan_margins=tuple(args.plan_margins),
             speed_cap=args.speed_cap,
+            coarse_margins=args.coarse_margins,
             bc=bc,
             policy=policy,
         )
@@ -607,7 +620,10 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     env_kwargs = {"max_episode_steps": config.max_episode_steps}
     factory = functools.partial(
-        LABELLERS[config.labels], plan_margins=config.plan_margins, speed_cap=config.speed_cap
+        LABELLERS[config.labels],
+        plan_margins=config.plan_margins,
+        speed_cap=config.speed_cap,
+        coarse_margins=config.coarse_margins,
     )
     with Collector(args.workers, env_kwargs, factory) as collector:
         stats = run_dagger(

@@ -579,6 +579,35 @@ def test_the_first_plan_keeps_the_first_margin_that_succeeds():
     assert far.plan_result().info.get("margin")  # the 0 m plan optimised the same coarse path
 
 
+def test_coarse_margins_give_the_search_the_margin_and_the_plan_keeps_it():
+    """coarse_margins: the hybrid A* of a margin's plan grows the car by that margin too. On
+    perpendicular seed 1 the 5 cm search path leaves no room for a 0.3 m plan (the expert falls
+    back to 0 m and passes ~7 cm from a car); with the margin in the search the plan keeps
+    0.3 m from every obstacle (the exact rectangle, an independent check)."""
+    from planners.geometry import ObstacleMap, verify_trajectory
+
+    with pytest.raises(ValueError, match="coarse_margins"):
+        ExpertConfig(coarse_margins=1)
+    cfg = ExpertConfig(plan_margins=(0.3, 0.0), coarse_margins=True)
+    base = cfg.planner.search.margin
+    assert cfg.planner_for_margin(0.3).search.margin == pytest.approx(base + 0.3)
+    assert ExpertConfig().planner_for_margin(0.3).search.margin == base
+    assert cfg.planner_for_margin(0.0) is cfg.planner
+    env = gym.make("TunnelPark-v0", family="perpendicular")
+    obs, _ = env.reset(seed=1)
+    omap = ObstacleMap(env.unwrapped.scenario)
+    got = {}
+    for coarse in (False, True):
+        expert = PlannerExpert(env, cfg.with_(coarse_margins=coarse))
+        expert.predict(obs)
+        tr = expert._trackers[0]
+        assert tr.result.success
+        rep = verify_trajectory(tr.result.trajectory, omap, env.unwrapped.vehicle, margin=0.0)
+        got[coarse] = (tr.margin, rep.min_clearance)
+    assert got[False][0] == 0.0 and got[False][1] < 0.3
+    assert got[True][0] == 0.3 and got[True][1] >= 0.3
+
+
 def test_speed_cap_validates_and_limits_the_plans_speed():
     """speed_cap = 1.2 m/s: the planner is given a car with that v_max (the others' limits as
     without it), the plan never exceeds it, and the capped expert still parks (in more steps

@@ -427,6 +427,19 @@ def test_dagger_cli_validates(tmp_path):
         train_dagger.main(["--plan-margins", "-0.1", "--out", str(tmp_path / "o")])
     with pytest.raises(ValueError, match="labels"):
         train_dagger.DaggerConfig(labels="oracle")
+    with pytest.raises(ValueError, match="coarse_margins"):
+        train_dagger.DaggerConfig(coarse_margins="yes")
+
+
+def test_labeller_factories_hand_the_expert_settings_on():
+    """The labellers' experts plan with the settings DAgger was given (those of the data)."""
+    env = gym.make("TunnelPark-v0", family="perpendicular")
+    lab = L.follow_labeller(env, plan_margins=(0.3, 0.0), speed_cap=1.5, coarse_margins=True)
+    cfg = lab.expert.config
+    assert (cfg.plan_margins, cfg.speed_cap, cfg.coarse_margins) == ((0.3, 0.0), 1.5, True)
+    assert lab.config.replan_every == 0
+    ex = L.LABELLERS["expert"](env, plan_margins=(0.2,), coarse_margins=True)
+    assert ex.config.plan_margins == (0.2,) and ex.config.coarse_margins
 
 
 def test_labeller_factories_are_picklable_with_their_margins():

@@ -221,6 +221,10 @@ class ExpertConfig:
     the paper's tunnels; a larger first margin leaves a learner that imitates the expert room
     for its errors (the default scenarios' slots leave ~5-8 cm a side). ``speed_cap`` (m/s,
     0: none): the plans' speed limit below the car's v_max (slower demonstrations for a learner).
+    ``coarse_margins``: the hybrid A* search of each of ``plan_margins`` also grows the car by
+    that margin (its own coarse path, not the 0-margin one): the tunnels can only keep the
+    clearance that the coarse path has, so without it a plan margin above the search's own
+    (``HybridAStarConfig.margin``, 5 cm) succeeds only where the optimiser can move the path.
     """
 
     planner: PlannerConfig = field(default_factory=PlannerConfig)
@@ -270,6 +274,7 @@ class ExpertConfig:
     retry_margins: tuple[float, ...] = (0.03, 0.06)
     plan_margins: tuple[float, ...] = (0.0,)
     speed_cap: float = 0.0
+    coarse_margins: bool = False
 
     def __post_init__(self) -> None:
         own = "ExpertConfig"
@@ -348,7 +353,7 @@ class ExpertConfig:
         if isinstance(cap, bool) or not isinstance(cap, (int, float)) or not 0 <= cap < math.inf:
             raise ValueError(f"{own}.speed_cap must be a finite number >= 0 (m/s), got {cap!r}")
         object.__setattr__(self, "speed_cap", float(cap))
-        for name in ("check_execution", "dense_retry", "solve_when_doomed"):
+        for name in ("check_execution", "dense_retry", "solve_when_doomed", "coarse_margins"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{own}.{name} must be a bool, got {getattr(self, name)!r}")
         if not isinstance(self.window_tunnel, TunnelConfig):
@@ -394,15 +399,21 @@ class ExpertConfig:
 
     def planner_for_margin(self, margin: float) -> PlannerConfig:
         """The first plan's settings with ``margin`` (m) of extra clearance in the tunnels and
-        in the exact check (``planner`` itself for 0)."""
+        in the exact check (``planner`` itself for 0); with ``coarse_margins`` the hybrid A*
+        grows the car by ``margin`` too."""
         if margin == 0.0:
             return self.planner
         opt = self.optimiser
+        changes = {}
+        if self.coarse_margins:
+            search = self.planner.search
+            changes["search"] = replace(search, margin=search.margin + margin)
         return self.planner.with_(
             optimiser=opt.with_(
                 tunnel=replace(opt.tunnel, margin=opt.tunnel.margin + margin),
                 verify_margin=opt.verify_margin + margin,
-            )
+            ),
+            **changes,
         )
 
     def retry_planner_for(self, margin: float) -> PlannerConfig:
@@ -843,7 +854,7 @@ class _Tracker:
         res = None
         for extra in cfg.plan_margins:  # the first margin whose plan succeeds
             pc = cfg.planner_for_margin(extra)
-            if res is None or res.coarse is None:
+            if res is None or res.coarse is None or cfg.coarse_margins:
                 res = plan(task, cfg.planning_vehicle(vehicle), pc, stage="full")
             else:  # the same coarse path (the hybrid A* search is deterministic)
                 res = self._reoptimise(task, res, pc, "margin")
