@@ -23,6 +23,9 @@ clearances that gives a plan (:attr:`tunnelpark_gym.expert.ExpertConfig.plan_mar
 learner that imitates a plan with 10 cm to spare may err by a few cm; the paper's tunnels
 (the default, 0) leave the car a few cm in the default slots. ``--speed-cap V`` (m/s): the
 expert plans for at most V instead of the car's v_max (:attr:`ExpertConfig.speed_cap`).
+``--coarse-margins``: the hybrid A* search of each plan margin grows the car by that margin
+too (:attr:`ExpertConfig.coarse_margins`); without it the tunnels around the 5 cm search path
+rarely allow more than 0.1 m.
 
 Kept: the episodes in which the expert parked (with ``--keep-failed`` also those that ended in a
 collision or a time-out). Rejected, counted and reported (never silently dropped): episodes
@@ -182,7 +185,8 @@ class DemoReport(dict):
     ``episodes_per_minute`` (the episodes themselves: wall time from the first task handed out
     to the last result), ``seconds_total`` and ``episodes_per_minute_total`` (the whole call:
     solver preparation, worker start-up, episodes and writing the dataset),
-    ``mean_tracking_error`` (m), ``dataset`` (its folder)."""
+    ``mean_tracking_error`` (m), ``plan_margins_kept`` ({margin in m: kept episodes whose first
+    plan kept it}), ``dataset`` (its folder)."""
 
 
 def _reason(res: EpisodeResult) -> str:
@@ -304,6 +308,12 @@ def generate(
             / max(1, sum(r.plan_status == "ok" for r in results))
         ),
         mean_tracking_error=float(np.mean(trk)) if trk else None,
+        plan_margins_kept={
+            f"{m:g}": n
+            for m, n in sorted(
+                Counter(r.plan_margin for r in kept if np.isfinite(r.plan_margin)).items()
+            )
+        },
         steps=int(sum(len(b) for b in buffers)),
         seconds=seconds,
         episodes_per_minute=60.0 * len(seeds) / seconds if seconds > 0 else None,

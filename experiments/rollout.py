@@ -67,7 +67,8 @@ class EpisodeResult:
     the last state; ``decision_times`` (s) the wall time of every ``act`` call;
     ``decision_kinds`` what each decision was for the expert ("plan", "track", "replan",
     "failed"; empty for learned policies); ``tracking_error`` (m) the expert's mean distance
-    to its plan; ``plan_status`` / ``planned_tf`` (s) / ``n_replans`` for the expert.
+    to its plan; ``plan_status`` / ``planned_tf`` (s) / ``n_replans`` / ``plan_margin`` (m, the
+    first plan's extra clearance) for the expert.
     """
 
     policy: str
@@ -88,6 +89,7 @@ class EpisodeResult:
     plan_status: str | None = None
     planned_tf: float = math.nan
     n_replans: int = 0
+    plan_margin: float = math.nan
     scenario: str = ""
     error: str | None = None
     wall_time: float = 0.0
@@ -177,6 +179,7 @@ def run_episode(
                 res.plan_status = extra.get("plan_status", res.plan_status)
                 res.planned_tf = float(extra.get("planned_tf", res.planned_tf))
                 res.n_replans = int(extra.get("n_replans", res.n_replans))
+                res.plan_margin = float(extra.get("plan_margin", res.plan_margin))
             if trans is not None and first_extra is None:
                 first_extra = policy.dataset_info(extra)
                 trans.infos.append(_info_row(info, first_extra))

@@ -35,6 +35,7 @@ def test_dataset_round_trips_through_minari(dataset):
     assert report["requested"] == 2 and report["kept"] == 2 and report["rejected"] == {}
     written = json.loads((out / "report.json").read_text())
     assert written["kept"] == 2
+    assert written["plan_margins_kept"] == {"0": 2}  # the default expert: the paper's tunnels
     # the whole call (preparation and writing included) takes longer than its episodes
     assert written["seconds_total"] >= written["seconds"] > 0
     assert written["episodes_per_minute_total"] == pytest.approx(120.0 / written["seconds_total"])

@@ -1145,6 +1145,7 @@ class _Tracker:
             "plan_status_code": PLAN_STATUS_CODES.get(status, -1),
             "planned_tf": math.nan if res is None or res.tf is None else float(res.tf),
             "plan_time": math.nan if res is None else float(res.times.get("total", math.nan)),
+            "plan_margin": float(self.margin),
             "expert_failed": self.failed,
             "tracking_error": float(pos_err),
             "heading_error": float(head_err),
@@ -1444,7 +1445,8 @@ class PlannerExpert:
     when the car is off its plan (tens of milliseconds). :attr:`info` (one env) / :attr:`infos`
     hold what the last decision did: ``decision`` (:data:`DECISIONS`), ``rung``,
     ``plan_status`` (the episode's first plan: ``"ok"`` or the planner's failure status),
-    ``plan_status_code``, ``planned_tf`` (s), ``plan_time`` (s), ``expert_failed``,
+    ``plan_status_code``, ``planned_tf`` (s), ``plan_time`` (s), ``plan_margin`` (m, the
+    first plan's extra clearance, of ``plan_margins``), ``expert_failed``,
     ``tracking_error`` (m, P against the reference now), ``heading_error`` (rad),
     ``n_replans``, ``n_replan_failures``, ``decision_time`` (s, wall clock of this decision).
     """
