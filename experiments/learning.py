@@ -984,9 +984,9 @@ def follow_labeller(
 REPLAN_EVERY = 5
 
 
-#: DAgger's labellers by name (``factory(env, plan_margins, speed_cap, coarse_margins=...)``): the expert as it drives
-#: (time-indexed tracking, re-solves off the plan) or its tracking law at the plan point nearest
-#: the car (:mod:`tunnelpark_gym.labeller`)
+#: DAgger's labellers by name (``factory(env, plan_margins, speed_cap, coarse_margins=...)``):
+#: the expert as it drives (time-indexed tracking, re-solves off the plan) or its tracking law at
+#: the plan point nearest the car (:mod:`tunnelpark_gym.labeller`)
 LABELLERS: dict[str, Callable] = {
     "expert": _default_expert,
     "follow": follow_labeller,
