@@ -67,6 +67,7 @@ from typing import Any
 
 import numpy as np
 
+from .learning import add_expert_arguments
 from .policies import ExpertPolicy
 from .rollout import EpisodeResult, failed_episode, run_episode
 from .workers import TaskError, run_tasks
@@ -398,21 +399,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="DART: std of Gaussian noise on the executed actions (normalised units); "
         "the labels (infos expert_action) stay the expert's clean actions",
     )  # fmt: skip
-    ap.add_argument(
-        "--plan-margins", type=float, nargs="+", default=None, metavar="M",
-        help="extra clearance (m) of the expert's first plan, tried in turn until one succeeds "
-        "(ExpertConfig.plan_margins; default 0: the paper's tunnels)",
-    )  # fmt: skip
-    ap.add_argument(
-        "--speed-cap", type=float, default=None, metavar="V",
-        help="the expert plans for at most V m/s (ExpertConfig.speed_cap; default: the car's "
-        "v_max)",
-    )  # fmt: skip
-    ap.add_argument(
-        "--coarse-margins", action="store_true",
-        help="the hybrid A* search of each plan margin grows the car by that margin too "
-        "(ExpertConfig.coarse_margins: the plans then keep margins the 5 cm search path cannot)",
-    )  # fmt: skip
+    add_expert_arguments(ap, "the expert's")
     ap.add_argument("--keep-failed", action="store_true", help="also keep collisions and time-outs")
     ap.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -944,38 +944,27 @@ def records_to_demos(records: Sequence[EpisodeRecord]) -> Demonstrations:
 
 
 # ------------------------------------------------------------------ worker processes
-def _default_expert(
-    env,
-    plan_margins: Sequence[float] = (0.0,),
-    speed_cap: float = 0.0,
-    coarse_margins: bool = False,
-):
+def _default_expert(env, **expert):
+    """The planner expert with the :class:`~tunnelpark_gym.expert.ExpertConfig` fields
+    ``expert`` (e.g. ``plan_margins``, ``speed_cap``, ``coarse_margins``; picklable, for
+    :class:`Collector`)."""
     from tunnelpark_gym.expert import ExpertConfig, PlannerExpert
 
-    config = ExpertConfig(
-        plan_margins=tuple(plan_margins), speed_cap=speed_cap, coarse_margins=coarse_margins
-    )
+    config = ExpertConfig(**expert)
     PlannerExpert.prepare(config)
     return PlannerExpert(env, config)
 
 
-def follow_labeller(
-    env,
-    plan_margins: Sequence[float] = (0.0,),
-    speed_cap: float = 0.0,
-    replan_every: int = 0,
-    coarse_margins: bool = False,
-):
+def follow_labeller(env, replan_every: int = 0, **expert):
     """The time-free labeller (:class:`tunnelpark_gym.labeller.PlanFollowLabeller`): the
     expert's tracking law at the plan point nearest the car, on a plan made afresh from the
-    car's state every ``replan_every`` labels (0: the episode's first plan) (picklable, for
+    car's state every ``replan_every`` labels (0: the episode's first plan); ``expert``: the
+    expert's :class:`~tunnelpark_gym.expert.ExpertConfig` fields (picklable, for
     :class:`Collector`)."""
     from tunnelpark_gym.expert import ExpertConfig
     from tunnelpark_gym.labeller import LabellerConfig, PlanFollowLabeller
 
-    config = ExpertConfig(
-        plan_margins=tuple(plan_margins), speed_cap=speed_cap, coarse_margins=coarse_margins
-    )
+    config = ExpertConfig(**expert)
     PlanFollowLabeller.prepare(config)
     return PlanFollowLabeller(env, config, LabellerConfig(replan_every=replan_every))
 
@@ -984,8 +973,7 @@ def follow_labeller(
 REPLAN_EVERY = 5
 
 
-#: DAgger's labellers by name (``factory(env, plan_margins, speed_cap, coarse_margins=...)``):
-#: the expert as it drives (time-indexed tracking, re-solves off the plan) or its tracking law at
+#: DAgger's labellers by name (``factory(env, **expert_config_fields)``): the expert as it drives (time-indexed tracking, re-solves off the plan) or its tracking law at
 #: the plan point nearest the car (:mod:`tunnelpark_gym.labeller`)
 LABELLERS: dict[str, Callable] = {
     "expert": _default_expert,
@@ -1244,6 +1232,30 @@ def _mix(a: int, b: int) -> int:
 
 
 # ============================================================================ CLI options
+def add_expert_arguments(
+    parser, whose: str, plan_margins: Sequence[float] | None = None, speed_cap: float | None = None
+) -> None:
+    """``--plan-margins``, ``--speed-cap`` and ``--coarse-margins``: the
+    :class:`~tunnelpark_gym.expert.ExpertConfig` fields of ``whose`` expert ("the expert's",
+    "the labelling expert's"), with these defaults (None: the option is unset)."""
+    parser.add_argument(
+        "--plan-margins", type=float, nargs="+", metavar="M",
+        default=None if plan_margins is None else list(plan_margins),
+        help=f"extra clearance (m) of {whose} first plan, tried in turn until one succeeds "
+        "(ExpertConfig.plan_margins; default 0: the paper's tunnels)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--speed-cap", type=float, default=speed_cap, metavar="V",
+        help=f"{whose} plans' speed limit in m/s (ExpertConfig.speed_cap; default 0: the car's "
+        "v_max)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--coarse-margins", action="store_true",
+        help=f"the hybrid A* search of {whose} plan grows the car by the plan margin too "
+        "(ExpertConfig.coarse_margins: the plans then keep margins the 5 cm search path cannot)",
+    )  # fmt: skip
+
+
 def add_fit_arguments(parser) -> None:
     """The options of the supervised fit (:class:`BCConfig` less epochs and seed) and of the
     network (:class:`PolicySpec`), shared by ``train_bc`` and ``train_dagger``."""

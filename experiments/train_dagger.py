@@ -66,6 +66,7 @@ from .learning import (
     PolicySpec,
     RolloutSettings,
     action_mse,
+    add_expert_arguments,
     add_fit_arguments,
     data_seeds,
     export_ppo,
@@ -177,11 +178,7 @@ class DaggerConfig:
         from tunnelpark_gym.expert import ExpertConfig
 
         try:  # the expert's own checks (margins: a non-empty sequence of finite numbers >= 0)
-            checked = ExpertConfig(
-                plan_margins=self.plan_margins,
-                speed_cap=self.speed_cap,
-                coarse_margins=self.coarse_margins,
-            )
+            checked = ExpertConfig(**self.expert_fields())
             margins = checked.plan_margins
         except ValueError as exc:
             raise ValueError(f"{own}: {exc}") from None
@@ -195,6 +192,14 @@ class DaggerConfig:
             raise ValueError(f"{own}.bc must be a BCConfig, got {self.bc!r}")
         if not isinstance(self.policy, PolicySpec):
             raise ValueError(f"{own}.policy must be a PolicySpec, got {self.policy!r}")
+
+    def expert_fields(self) -> dict[str, Any]:
+        """The labelling expert's :class:`~tunnelpark_gym.expert.ExpertConfig` fields."""
+        return {
+            "plan_margins": self.plan_margins,
+            "speed_cap": self.speed_cap,
+            "coarse_margins": self.coarse_margins,
+        }
 
     def beta(self, round_: int) -> float:
         """The expert's share of executed actions in round ``round_`` >= 1."""
@@ -530,21 +535,7 @@ def build_parser() -> argparse.ArgumentParser:
         "re-solves off the plan), 'follow': its tracking law at the plan point nearest the car, "
         "'replan': the same on a plan made afresh from the car's state every few labels",
     )  # fmt: skip
-    p.add_argument(
-        "--plan-margins", type=float, nargs="+", default=list(d.plan_margins), metavar="M",
-        help="extra clearance (m) of the labelling expert's first plan, tried in turn "
-        "(ExpertConfig.plan_margins)",
-    )  # fmt: skip
-    p.add_argument(
-        "--speed-cap", type=float, default=d.speed_cap, metavar="V",
-        help="the labelling expert plans for at most V m/s (ExpertConfig.speed_cap; 0: the "
-        "car's v_max)",
-    )  # fmt: skip
-    p.add_argument(
-        "--coarse-margins", action="store_true",
-        help="the labelling expert's search grows the car by the plan margin too "
-        "(ExpertConfig.coarse_margins)",
-    )  # fmt: skip
+    add_expert_arguments(p, "the labelling expert's", d.plan_margins, d.speed_cap)
     add_fit_arguments(p)
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--no-progress", action="store_true")
@@ -619,12 +610,7 @@ def main(argv: list[str] | None = None) -> int:
         evaluate_fn = _evaluate_with_experiments(config.difficulty, args.workers)
     t0 = time.perf_counter()
     env_kwargs = {"max_episode_steps": config.max_episode_steps}
-    factory = functools.partial(
-        LABELLERS[config.labels],
-        plan_margins=config.plan_margins,
-        speed_cap=config.speed_cap,
-        coarse_margins=config.coarse_margins,
-    )
+    factory = functools.partial(LABELLERS[config.labels], **config.expert_fields())
     with Collector(args.workers, env_kwargs, factory) as collector:
         stats = run_dagger(
             config, out, collector, init, evaluate_fn, not args.no_progress, command, init_model
