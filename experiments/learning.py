@@ -955,30 +955,35 @@ def _default_expert(env, **expert):
     return PlannerExpert(env, config)
 
 
-def follow_labeller(env, replan_every: int = 0, **expert):
+def follow_labeller(env, replan_every: int = 0, restart: bool = False, **expert):
     """The time-free labeller (:class:`tunnelpark_gym.labeller.PlanFollowLabeller`): the
     expert's tracking law at the plan point nearest the car, on a plan made afresh from the
-    car's state every ``replan_every`` labels (0: the episode's first plan); ``expert``: the
-    expert's :class:`~tunnelpark_gym.expert.ExpertConfig` fields (picklable, for
-    :class:`Collector`)."""
+    car's state every ``replan_every`` labels (0: the episode's first plan) and, with
+    ``restart``, where the car leaves the tube or stands where the plan moves;
+    ``expert``: the expert's :class:`~tunnelpark_gym.expert.ExpertConfig` fields (picklable,
+    for :class:`Collector`)."""
     from tunnelpark_gym.expert import ExpertConfig
     from tunnelpark_gym.labeller import LabellerConfig, PlanFollowLabeller
 
     config = ExpertConfig(**expert)
     PlanFollowLabeller.prepare(config)
-    return PlanFollowLabeller(env, config, LabellerConfig(replan_every=replan_every))
+    labeller = LabellerConfig(replan_every=replan_every, restart=restart)
+    return PlanFollowLabeller(env, config, labeller)
 
 
 #: labels per fresh plan of the "replan" labeller
 REPLAN_EVERY = 5
 
 
-#: DAgger's labellers by name (``factory(env, **expert_config_fields)``): the expert as it drives (time-indexed tracking, re-solves off the plan) or its tracking law at
-#: the plan point nearest the car (:mod:`tunnelpark_gym.labeller`)
+#: DAgger's labellers by name (``factory(env, **expert_config_fields)``): the expert as it
+#: drives (time-indexed tracking, re-solves off the plan) or its tracking law at the plan point
+#: nearest the car (:mod:`tunnelpark_gym.labeller`), on the episode's first plan, on a fresh
+#: plan every few labels, or on a fresh plan where the car leaves the tube or stands
 LABELLERS: dict[str, Callable] = {
     "expert": _default_expert,
     "follow": follow_labeller,
     "replan": functools.partial(follow_labeller, replan_every=REPLAN_EVERY),
+    "restart": functools.partial(follow_labeller, restart=True),
 }
 
 

@@ -162,3 +162,92 @@ def test_replan_every_rejects_bad_values():
     for bad in (-1, 2.5, True):
         with pytest.raises(ValueError, match="replan_every"):
             LabellerConfig(replan_every=bad)
+
+
+def _drive_then_stop(env, lab, obs, steps: int = 12):
+    """Follow the labels for ``steps`` steps, then brake to a stop: the car stands where the
+    plan moves on (a learner that stopped short)."""
+    base = env.unwrapped
+    for _ in range(steps):
+        a, _ = lab.predict(obs)
+        obs, *_ = env.step(a)
+    assert abs(base.state[3]) > 0.3  # moving with the plan
+    for _ in range(20):
+        v = base.state[3]
+        if abs(v) <= 0.02:
+            break
+        u0 = np.clip(-v / (base.dt * base.vehicle.a_max), -1.0, 1.0)  # brake to rest
+        obs, *_ = env.step(np.array([u0, 0.0], np.float32))
+    assert abs(base.state[3]) <= 0.05
+    return obs
+
+
+def test_restart_plans_afresh_where_the_car_stands_and_the_plan_moves(prepared):
+    """``restart``: a car braked to rest on the plan's moving part gets the first control of a
+    plan made from where it stands (which starts at rest and moves off), not the follow law of
+    the old plan; without ``restart`` the old plan is kept."""
+    labels = {}
+    for restart in (False, True):
+        env = gym.make("TunnelPark-v0")
+        base = env.unwrapped
+        lab = PlanFollowLabeller(env, config=LabellerConfig(restart=restart))
+        obs, _ = env.reset(seed=3, options={"family": "perpendicular"})
+        lab.predict(obs)
+        first = lab.expert.reference()
+        obs = _drive_then_stop(env, lab, obs)
+        assert lab.expert.reference() is first and lab.counts["restart"] == 0
+        labels[restart], _ = lab.predict(obs)
+        assert lab.info["decision"] == "follow"
+        ref = lab.expert.reference()
+        if not restart:
+            assert ref is first
+            continue
+        assert ref is not first and lab.counts["restart"] == 1 and lab.counts["replan"] == 0
+        assert ref.t0 == pytest.approx(base.time)
+        np.testing.assert_allclose(ref.states[0], base.state, atol=1e-6)
+        k = lab.info["reference_step"]  # the last step the new plan stands at the start
+        assert np.abs(ref.states[: k + 1, 3]).max() < 1e-6 and abs(ref.states[k + 2, 3]) > 0
+        err = base.state - ref.states[k]
+        want = base.control_to_action(ref.controls[k] - ref.gains[k] @ err)
+        np.testing.assert_allclose(labels[True], want, atol=1e-5)
+        # the new plan moves off from rest the way its first control pushes
+        moving = ref.states[np.abs(ref.states[:, 3]) > 0.05]
+        assert np.sign(moving[0, 3]) == np.sign(labels[True][0])
+        # standing at the new plan's start is no reason to plan again
+        lab.predict(obs)
+        assert lab.counts["restart"] == 1
+    assert np.abs(labels[True] - labels[False]).max() > 0.05
+
+
+def test_restart_plans_afresh_outside_the_tube_and_backs_off_after_a_failure(prepared):
+    """``restart``: off the tube the label follows a plan made from the car (not the expert's
+    ladder of re-solves); when that plan fails the expert answers and no new plan is tried for
+    ``back + ahead`` labels."""
+    env = gym.make("TunnelPark-v0")
+    base = env.unwrapped
+    cfg = LabellerConfig(tube_position=0.05, restart=True, back=2, ahead=3)
+    lab = PlanFollowLabeller(env, config=cfg)
+    obs, _ = env.reset(seed=3, options={"family": "perpendicular"})
+    lab.predict(obs)
+    first = lab.expert.reference()
+    for _ in range(8):  # half throttle, full steer: off the plan
+        obs, *_ = env.step(np.array([0.5, 1.0], np.float32))
+    lab.predict(obs)
+    ref = lab.expert.reference()
+    assert lab.info["decision"] == "follow" and lab.counts["restart"] == 1
+    assert ref is not first and lab.counts["expert"] == 0
+    np.testing.assert_allclose(ref.states[0], base.state, atol=1e-6)
+    # the planner's failure stood in for: the expert answers, one try per back + ahead labels
+    tr = lab.expert._trackers[0]
+    tr._new_episode, calls = (lambda *a: setattr(tr, "failed", True) or calls.append(lab._n)), []
+    for _ in range(3 * (cfg.back + cfg.ahead)):
+        obs, *_ = env.step(np.array([-1.0, -1.0], np.float32))  # brake, reverse: off the plan
+        lab.predict(obs)
+    assert lab.counts["restart"] == 1 and lab.counts["expert"] >= len(calls)
+    assert len(calls) >= 2 and min(np.diff(calls)) == cfg.back + cfg.ahead
+
+
+def test_restart_must_be_a_bool():
+    for bad in (1, "yes", None):
+        with pytest.raises(ValueError, match="restart"):
+            LabellerConfig(restart=bad)

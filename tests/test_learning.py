@@ -437,7 +437,10 @@ def test_labeller_factories_hand_the_expert_settings_on():
     lab = L.follow_labeller(env, plan_margins=(0.3, 0.0), speed_cap=1.5, coarse_margins=True)
     cfg = lab.expert.config
     assert (cfg.plan_margins, cfg.speed_cap, cfg.coarse_margins) == ((0.3, 0.0), 1.5, True)
-    assert lab.config.replan_every == 0
+    assert lab.config.replan_every == 0 and not lab.config.restart
+    rs = L.LABELLERS["restart"](env, plan_margins=(0.1,), speed_cap=1.5)
+    assert rs.config.restart and rs.config.replan_every == 0
+    assert (rs.expert.config.plan_margins, rs.expert.config.speed_cap) == ((0.1,), 1.5)
     ex = L.LABELLERS["expert"](env, plan_margins=(0.2,), coarse_margins=True)
     assert ex.config.plan_margins == (0.2,) and ex.config.coarse_margins
 
@@ -447,7 +450,7 @@ def test_labeller_factories_are_picklable_with_their_margins():
     import functools
     import pickle
 
-    assert set(L.LABELLERS) == {"expert", "follow", "replan"}
+    assert set(L.LABELLERS) == {"expert", "follow", "replan", "restart"}
     for name in ("expert", "follow"):
         f = functools.partial(L.LABELLERS[name], plan_margins=(0.05, 0.0))
         g = pickle.loads(pickle.dumps(f))
@@ -456,6 +459,10 @@ def test_labeller_factories_are_picklable_with_their_margins():
     g = pickle.loads(pickle.dumps(f))
     assert g.func is L.follow_labeller
     assert g.keywords == {"plan_margins": (0.05, 0.0), "replan_every": L.REPLAN_EVERY}
+    f = functools.partial(L.LABELLERS["restart"], plan_margins=(0.05, 0.0))
+    g = pickle.loads(pickle.dumps(f))
+    assert g.func is L.follow_labeller
+    assert g.keywords == {"plan_margins": (0.05, 0.0), "restart": True}
 
 
 # ---------------------------------------------------------------------------- RL

@@ -34,6 +34,21 @@ k labels the expert plans afresh from the car's state (its whole first-plan proc
 labels follow that plan, so a state's label is what the expert would do from (near) there.
 Planning from a moving car is slow: with k = 5 a perpendicular episode took a median 22 s of
 labelling (10 episodes, all parked), against about 1 s with k = 0.
+
+With ``restart = True`` the expert plans afresh from the car's state (its first-plan
+procedure) only where the follow law stops being the expert's answer from there, and the labels
+follow the new plan (the expert's ladder answers only if that plan fails; it is not tried again
+for ``back + ahead`` labels):
+
+* the car leaves the tube: instead of the expert's ladder of re-solves around the old plan
+  (labels that depend on the clock and on earlier re-solves);
+* the car stands (``|v| <= stand_speed``) where the matched point moves
+  (``|v_ref| >= stand_ref_speed``), e.g. a learner stopped short of the goal on the plan's
+  braking run. There the follow law is weak and ambiguous: the feed-forward brakes while the
+  feedback on the speed deficit accelerates (on DAgger's aggregate, for a stopped car 0.6-1 m
+  short of the goal and aligned: a mean 0.045 of the full acceleration towards the goal, a tenth
+  of the labels away from it). A plan from the standing car starts at rest, and its first
+  control is the label until the car moves.
 """
 
 from __future__ import annotations
@@ -56,7 +71,9 @@ class LabellerConfig:
     (``speed_weight``); window in reference steps; tube in m and rad. ``replan_every`` > 0:
     every that many labels of an episode the expert plans afresh from the car's state (its
     whole first-plan procedure, :attr:`ExpertConfig.plan_margins` included) and the labels
-    follow the new plan, kept only if it succeeds (0: the episode's first plan throughout)."""
+    follow the new plan, kept only if it succeeds (0: the episode's first plan throughout).
+    ``restart``: the expert plans afresh where the car leaves the tube or stands (``|v|`` at most
+    ``stand_speed`` m/s) where the matched point moves (``stand_ref_speed`` m/s or more)."""
 
     heading_weight: float = 1.0
     speed_weight: float = 0.2
@@ -66,11 +83,17 @@ class LabellerConfig:
     tube_position: float = 0.5
     tube_heading: float = 0.35
     replan_every: int = 0
+    restart: bool = False
+    stand_speed: float = 0.05
+    stand_ref_speed: float = 0.3
 
     def __post_init__(self) -> None:
         for f in fields(self):
             v = getattr(self, f.name)
-            if f.name in ("back", "ahead", "replan_every"):
+            if f.name == "restart":
+                if not isinstance(v, (bool, np.bool_)):
+                    raise ValueError(f"LabellerConfig.restart must be a bool, got {v!r}")
+            elif f.name in ("back", "ahead", "replan_every"):
                 if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
                     raise ValueError(f"LabellerConfig.{f.name} must be an integer >= 0, got {v!r}")
             else:
@@ -152,8 +175,9 @@ class PlanFollowLabeller:
         self._new_counts()
 
     def _new_counts(self) -> None:
-        self.counts = {"follow": 0, "expert": 0, "replan": 0}
+        self.counts = {"follow": 0, "expert": 0, "replan": 0, "restart": 0}
         self._n = 0  # labels this episode
+        self._restart_after = 0  # no restart before this label (after a failed one)
 
     @staticmethod
     def prepare(config: ExpertConfig | None = None) -> float:
@@ -179,9 +203,10 @@ class PlanFollowLabeller:
             or tr.failed
         )
 
-    def _replan(self) -> None:
+    def _replan(self, kind: str = "replan") -> bool:
         """Plan afresh from the car's state (the expert's first-plan procedure); the new plan
-        is followed from here if it succeeds, else everything stays as it was."""
+        is followed from here if it succeeds (True; counted as ``kind``), else everything
+        stays as it was."""
         tr, base = self._tr, self._tr.base
         saved = dict(vars(tr))
         tr._new_episode(base.scenario, base.state.copy(), float(base.time))
@@ -190,9 +215,20 @@ class PlanFollowLabeller:
             vars(tr).update(saved)
             ref = tr.ref  # the drawn plan is the followed one again
             base.set_overlay(ref.trajectory, ref.tunnels, f"planner expert ({ref.source})")
-            return
+            return False
         self._ref = None
-        self.counts["replan"] += 1
+        self.counts[kind] += 1
+        return True
+
+    def _restart(self) -> bool:
+        """A fresh plan from the car (``restart``), unless one failed within the last
+        ``back + ahead`` labels."""
+        if self._n < self._restart_after:
+            return False
+        if self._replan("restart"):
+            return True
+        self._restart_after = self._n + self.config.back + self.config.ahead
+        return False
 
     def _expert(self, observation, count: bool = True) -> np.ndarray:
         action, _ = self.expert.predict(observation)
@@ -226,7 +262,17 @@ class PlanFollowLabeller:
         err = car - s_ref
         err[2] = wrap_angle(err[2])
         pos_err = math.hypot(err[0], err[1])
-        if pos_err > cfg.tube_position or abs(err[2]) > cfg.tube_heading:
+        outside = pos_err > cfg.tube_position or abs(err[2]) > cfg.tube_heading
+        standing = abs(car[3]) <= cfg.stand_speed and abs(s_ref[3]) >= cfg.stand_ref_speed
+        if cfg.restart and (outside or standing) and self._restart():
+            ref = self._ref = tr.ref  # starts where the car is, now
+            i, lam = match(ref, car, ref.index(t), cfg)
+            s_ref, u, gain = interpolated(ref, i, lam)
+            err = car - s_ref
+            err[2] = wrap_angle(err[2])
+            pos_err = math.hypot(err[0], err[1])
+            outside = pos_err > cfg.tube_position or abs(err[2]) > cfg.tube_heading
+        if outside:
             # outside the tube: the expert's own answer (first re-timed to the match, so that
             # its ladder starts from the plan point nearest the car)
             tr.ref = replace(ref, t0=t - i * ref.dt)
