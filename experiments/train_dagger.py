@@ -103,8 +103,8 @@ class DaggerConfig:
     :data:`experiments.learning.REPLAN_EVERY` labels (a state-only expert; ~20x the labelling
     time), ``"restart"`` the follow law on a plan made afresh where the car leaves the tube
     or stands where its plan moves (:attr:`tunnelpark_gym.labeller.LabellerConfig.restart`:
-    off the plan the label is what the expert would do from there); ``plan_margins``: the labelling expert's first-plan clearances
-    (:attr:`tunnelpark_gym.expert.ExpertConfig.plan_margins`; use the demonstrations' own),
+    off the plan the label is what the expert would do from there); ``plan_margins``: the
+    labelling expert's first-plan clearances (:attr:`tunnelpark_gym.expert.ExpertConfig.plan_margins`; use the demonstrations' own),
     ``speed_cap`` its plans' speed limit (:attr:`~tunnelpark_gym.expert.ExpertConfig.speed_cap`,
     m/s, 0: the car's v_max; use the demonstrations' own), ``coarse_margins`` whether its search
     grows the car by the plan margin too (:attr:`~tunnelpark_gym.expert.ExpertConfig.
