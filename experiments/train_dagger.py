@@ -104,7 +104,8 @@ class DaggerConfig:
     time), ``"restart"`` the follow law on a plan made afresh where the car leaves the tube
     or stands where its plan moves (:attr:`tunnelpark_gym.labeller.LabellerConfig.restart`:
     off the plan the label is what the expert would do from there); ``plan_margins``: the
-    labelling expert's first-plan clearances (:attr:`tunnelpark_gym.expert.ExpertConfig.plan_margins`; use the demonstrations' own),
+    labelling expert's first-plan clearances
+    (:attr:`tunnelpark_gym.expert.ExpertConfig.plan_margins`; use the demonstrations' own),
     ``speed_cap`` its plans' speed limit (:attr:`~tunnelpark_gym.expert.ExpertConfig.speed_cap`,
     m/s, 0: the car's v_max; use the demonstrations' own), ``coarse_margins`` whether its search
     grows the car by the plan margin too (:attr:`~tunnelpark_gym.expert.ExpertConfig.
@@ -535,7 +536,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--labels", choices=sorted(LABELLERS), default=d.labels,
         help="labels of the rounds' states: the expert's own actions (time-indexed tracking, "
         "re-solves off the plan), 'follow': its tracking law at the plan point nearest the car, "
-        "'replan': the same on a plan made afresh from the car's state every few labels",
+        "'replan': the same on a plan made afresh from the car's state every few labels, "
+        "'restart': the follow law on a plan made afresh where the car leaves the tube or stands",
     )  # fmt: skip
     add_expert_arguments(p, "the labelling expert's", d.plan_margins, d.speed_cap)
     add_fit_arguments(p)

@@ -230,6 +230,20 @@ class PlanFollowLabeller:
         self._restart_after = self._n + self.config.back + self.config.ahead
         return False
 
+    def _nearest(self, ref: Reference, car: np.ndarray, around: int):
+        """``(i, s_ref, u_ff, gain, err, pos_err, outside)``: the match of ``car`` on ``ref``
+        searched around step ``around``, the reference state, feed-forward and gain there, the
+        car's error against it (heading wrapped), its distance and whether that is outside the
+        tube."""
+        cfg = self.config
+        i, lam = match(ref, car, around, cfg)
+        s_ref, u, gain = interpolated(ref, i, lam)
+        err = car - s_ref
+        err[2] = wrap_angle(err[2])
+        pos_err = math.hypot(err[0], err[1])
+        outside = pos_err > cfg.tube_position or abs(err[2]) > cfg.tube_heading
+        return i, s_ref, u, gain, err, pos_err, outside
+
     def _expert(self, observation, count: bool = True) -> np.ndarray:
         action, _ = self.expert.predict(observation)
         self._info = dict(self.expert.info)
@@ -257,21 +271,11 @@ class PlanFollowLabeller:
         ref = tr.ref
         if ref is not self._ref:  # a new plan of the expert's: start matching at its clock
             self._ref, self._around = ref, ref.index(t)
-        i, lam = match(ref, car, self._around, cfg)
-        s_ref, u, gain = interpolated(ref, i, lam)
-        err = car - s_ref
-        err[2] = wrap_angle(err[2])
-        pos_err = math.hypot(err[0], err[1])
-        outside = pos_err > cfg.tube_position or abs(err[2]) > cfg.tube_heading
+        i, s_ref, u, gain, err, pos_err, outside = self._nearest(ref, car, self._around)
         standing = abs(car[3]) <= cfg.stand_speed and abs(s_ref[3]) >= cfg.stand_ref_speed
         if cfg.restart and (outside or standing) and self._restart():
             ref = self._ref = tr.ref  # starts where the car is, now
-            i, lam = match(ref, car, ref.index(t), cfg)
-            s_ref, u, gain = interpolated(ref, i, lam)
-            err = car - s_ref
-            err[2] = wrap_angle(err[2])
-            pos_err = math.hypot(err[0], err[1])
-            outside = pos_err > cfg.tube_position or abs(err[2]) > cfg.tube_heading
+            i, s_ref, u, gain, err, pos_err, outside = self._nearest(ref, car, ref.index(t))
         if outside:
             # outside the tube: the expert's own answer (first re-timed to the match, so that
             # its ladder starts from the plan point nearest the car)
