@@ -219,6 +219,46 @@ def test_restart_plans_afresh_where_the_car_stands_and_the_plan_moves(prepared):
     assert np.abs(labels[True] - labels[False]).max() > 0.05
 
 
+def test_restart_plans_afresh_where_the_car_stands_unparked_at_the_plans_end(prepared):
+    """``restart``: a car at rest 0.3 m to the side of the goal (aligned; outside the 0.25 m
+    success tolerance, inside the tube) where the plan has only its standstill left gets the
+    first control of a fresh plan from there (a manoeuvre to the goal); the old plan's follow
+    law all but ignores the offset. No second plan while it stands at the new start."""
+    labels = {}
+    for restart in (False, True):
+        env = gym.make("TunnelPark-v0")
+        base = env.unwrapped
+        lab = PlanFollowLabeller(env, config=LabellerConfig(restart=restart))
+        obs, _ = env.reset(seed=3, options={"family": "perpendicular"})
+        goal = base.scenario.goal
+        for _ in range(400):  # follow the labels to the goal
+            a, _ = lab.predict(obs)
+            obs, _, terminated, _, info = env.step(a)
+            if terminated:
+                break
+        assert info["is_success"] and lab.counts["follow"] > 50  # parked on the first plan
+        first, n0 = lab.expert.reference(), lab.counts["restart"]
+        off = 0.3  # m to the left of the goal, aligned, at rest
+        base._state = (
+            goal.x - off * math.sin(goal.theta), goal.y + off * math.cos(goal.theta),
+            goal.theta, 0.0, 0.0,
+        )  # fmt: skip
+        labels[restart], _ = lab.predict(obs)
+        assert lab.info["decision"] == "follow"
+        ref = lab.expert.reference()
+        if not restart:
+            assert ref is first
+            continue
+        assert ref is not first and lab.counts["restart"] == n0 + 1
+        np.testing.assert_allclose(ref.states[0], base.state, atol=1e-6)
+        assert np.abs(ref.states[:, 3]).max() > 0.3  # a manoeuvre, not a standstill
+        end = ref.states[-1]
+        assert math.hypot(end[0] - goal.x, end[1] - goal.y) < 0.05
+        lab.predict(obs)  # standing at the new plan's start: no new plan
+        assert lab.counts["restart"] == n0 + 1
+    assert np.abs(labels[False]).max() < 0.15 < np.abs(labels[True]).max()
+
+
 def test_restart_plans_afresh_outside_the_tube_and_backs_off_after_a_failure(prepared):
     """``restart``: off the tube the label follows a plan made from the car (not the expert's
     ladder of re-solves); when that plan fails the expert answers and no new plan is tried for

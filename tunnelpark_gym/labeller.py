@@ -48,7 +48,16 @@ for ``back + ahead`` labels):
   feedback on the speed deficit accelerates (on DAgger's aggregate, for a stopped car 0.6-1 m
   short of the goal and aligned: a mean 0.045 of the full acceleration towards the goal, a tenth
   of the labels away from it). A plan from the standing car starts at rest, and its first
-  control is the label until the car moves.
+  control is the label until the car moves;
+* the car stands at the plan's end (nothing but standstill left of the plan from the matched
+  point on) without being parked (the env's success criteria), e.g. a learner that drove into
+  the bay 0.3 m to one side of it. There the follow law is all but blind: at rest a lateral
+  offset cannot be steered out, and its labels are near zero (on DAgger's aggregate, for a car
+  at rest within 1 m of the goal, aligned, 0.2-0.5 m to one side: a mean |a| of 0.07 of the
+  full acceleration), which a learner fits by standing until the time limit. The fresh plan's
+  manoeuvre (out and in again) is the label. After such a restart the next one of this kind
+  waits ``back + ahead`` labels, so that a plan that leaves nothing to do is not re-made at
+  every label.
 """
 
 from __future__ import annotations
@@ -72,8 +81,9 @@ class LabellerConfig:
     every that many labels of an episode the expert plans afresh from the car's state (its
     whole first-plan procedure, :attr:`ExpertConfig.plan_margins` included) and the labels
     follow the new plan, kept only if it succeeds (0: the episode's first plan throughout).
-    ``restart``: the expert plans afresh where the car leaves the tube or stands (``|v|`` at most
-    ``stand_speed`` m/s) where the matched point moves (``stand_ref_speed`` m/s or more)."""
+    ``restart``: the expert plans afresh where the car leaves the tube, stands (``|v|`` at most
+    ``stand_speed`` m/s) where the matched point moves (``stand_ref_speed`` m/s or more), or
+    stands at the plan's end (no reference speed of ``stand_ref_speed`` left) unparked."""
 
     heading_weight: float = 1.0
     speed_weight: float = 0.2
@@ -178,6 +188,7 @@ class PlanFollowLabeller:
         self.counts = {"follow": 0, "expert": 0, "replan": 0, "restart": 0}
         self._n = 0  # labels this episode
         self._restart_after = 0  # no restart before this label (after a failed one)
+        self._end_after = 0  # no restart at the plan's end before this label (after one)
 
     @staticmethod
     def prepare(config: ExpertConfig | None = None) -> float:
@@ -230,6 +241,26 @@ class PlanFollowLabeller:
         self._restart_after = self._n + self.config.back + self.config.ahead
         return False
 
+    def _parked(self, car: np.ndarray) -> bool:
+        """Whether the car meets the env's success criteria (the episode would end)."""
+        tr = self._tr
+        goal, crit = tr.scenario.goal, tr.base.success_criteria
+        return (
+            abs(car[3]) <= crit.speed
+            and math.hypot(car[0] - goal.x, car[1] - goal.y) <= crit.position
+            and math.cos(car[2] - goal.theta) >= crit.cos_heading
+        )
+
+    def _stands_short(self, ref: Reference, car: np.ndarray, i: int) -> bool:
+        """The car stands where the plan has only standstill left, not parked (module doc)."""
+        cfg = self.config
+        return (
+            self._n >= self._end_after
+            and abs(car[3]) <= cfg.stand_speed
+            and float(np.abs(ref.states[i:, 3]).max()) < cfg.stand_ref_speed
+            and not self._parked(car)
+        )
+
     def _nearest(self, ref: Reference, car: np.ndarray, around: int):
         """``(i, s_ref, u_ff, gain, err, pos_err, outside)``: the match of ``car`` on ``ref``
         searched around step ``around``, the reference state, feed-forward and gain there, the
@@ -273,7 +304,10 @@ class PlanFollowLabeller:
             self._ref, self._around = ref, ref.index(t)
         i, s_ref, u, gain, err, pos_err, outside = self._nearest(ref, car, self._around)
         standing = abs(car[3]) <= cfg.stand_speed and abs(s_ref[3]) >= cfg.stand_ref_speed
-        if cfg.restart and (outside or standing) and self._restart():
+        short = cfg.restart and not (outside or standing) and self._stands_short(ref, car, i)
+        if short:
+            self._end_after = self._n + cfg.back + cfg.ahead
+        if cfg.restart and (outside or standing or short) and self._restart():
             ref = self._ref = tr.ref  # starts where the car is, now
             i, s_ref, u, gain, err, pos_err, outside = self._nearest(ref, car, ref.index(t))
         if outside:
