@@ -9,7 +9,8 @@
   learner is trained on standardised observations; :func:`export_ppo` folds the standardisation
   into the first linear layers (``W' = W / std``, ``b' = b - W' mean``), so that the saved
   model is a vanilla ``PPO`` zip that ``PPO.load`` gives back and that acts on raw env
-  observations, with no custom class to import.
+  observations (with no custom class to import unless :attr:`PolicySpec.goal_zoom` adds
+  :class:`tunnelpark_gym.features.GoalZoom`, which ships with the env).
 * :class:`BCConfig` and :func:`train_bc`: our supervised loop (the ``imitation`` library cannot
   be installed beside gymnasium 1.x): negative log-likelihood of the expert's action under the
   policy's Gaussian (``loss="nll"``) or squared error of its mean (``loss="mse"``); the weights
@@ -63,6 +64,8 @@ __all__ = [
     "export_ppo",
     "fold_normalizer",
     "unfold_normalizer",
+    "attach_normalizer",
+    "widen_for_goal_zoom",
     "load_ppo",
     "load_for_training",
     "train_bc",
@@ -430,11 +433,14 @@ _ACTIVATIONS = ("tanh", "relu")
 class PolicySpec:
     """The learner's network: ``net_arch`` hidden sizes (the same for the policy and the value
     net), ``activation`` in ("tanh", "relu"), ``log_std_init`` (log of the Gaussian's initial
-    std, in normalised action units)."""
+    std, in normalised action units), ``goal_zoom`` (m; > 0: the network also reads
+    ``tanh(goal offset / goal_zoom)``, :class:`tunnelpark_gym.features.GoalZoom`; 0: the
+    observation only)."""
 
     net_arch: tuple[int, ...] = (256, 256)
     activation: str = "relu"
     log_std_init: float = -1.0
+    goal_zoom: float = 0.0
 
     def __post_init__(self) -> None:
         arch = tuple(self.net_arch)
@@ -449,17 +455,25 @@ class PolicySpec:
                 f"PolicySpec.activation must be one of {_ACTIVATIONS}, got {self.activation!r}"
             )
         _check_float("PolicySpec", "log_std_init", self.log_std_init, -20.0, 5.0)
+        if self.goal_zoom != 0:
+            _check_float("PolicySpec", "goal_zoom", self.goal_zoom, 0.0, 100.0)
 
     def policy_kwargs(self) -> dict[str, Any]:
         import torch
 
         act = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}[self.activation]
         arch = list(self.net_arch)
-        return {
+        kwargs = {
             "net_arch": {"pi": arch, "vf": list(arch)},
             "activation_fn": act,
             "log_std_init": float(self.log_std_init),
         }
+        if self.goal_zoom:
+            from tunnelpark_gym.features import GoalZoom
+
+            kwargs["features_extractor_class"] = GoalZoom
+            kwargs["features_extractor_kwargs"] = {"zoom": float(self.goal_zoom)}
+        return kwargs
 
 
 class _SpacesEnv(gym.Env):
@@ -517,30 +531,100 @@ def _first_linears(policy) -> list:
     return out
 
 
-def fold_normalizer(policy, normalizer: ObsNormalizer) -> None:
-    """Make ``policy`` act on raw observations as it did on ``normalizer``'s output (in place)."""
+def _padded(normalizer: ObsNormalizer, width: int):
+    """``(mean, std)`` as float32 tensors of the first layers' input width: the observation's
+    entries, then 0 and 1 for the features an extractor appends (already in their units)."""
     import torch
 
-    mean = torch.as_tensor(normalizer.mean, dtype=torch.float32)
-    inv = torch.as_tensor(1.0 / normalizer.std, dtype=torch.float32)
-    with torch.no_grad():
+    n = normalizer.mean.shape[0]
+    if width < n:
+        raise ValueError(f"the policy's first layer reads {width} features, the normaliser {n}")
+    mean = torch.zeros(width)
+    std = torch.ones(width)
+    mean[:n] = torch.as_tensor(normalizer.mean, dtype=torch.float32)
+    std[:n] = torch.as_tensor(normalizer.std, dtype=torch.float32)
+    return mean, std
+
+
+def attach_normalizer(policy, normalizer: ObsNormalizer | None) -> None:
+    """Tell ``policy``'s features extractor what its input is: ``normalizer``'s output (the
+    policy is being trained on standardised observations) or, with None, raw observations.
+    Only :class:`tunnelpark_gym.features.GoalZoom` needs to know; others are left alone."""
+    from tunnelpark_gym.features import GOAL_INDEX, GoalZoom
+
+    ext = policy.features_extractor
+    if not isinstance(ext, GoalZoom):
+        return
+    if normalizer is None:
+        ext.set_input_map(np.zeros(len(GOAL_INDEX)), np.ones(len(GOAL_INDEX)))
+    else:
+        idx = list(GOAL_INDEX)
+        ext.set_input_map(normalizer.mean[idx], normalizer.std[idx])
+
+
+def fold_normalizer(policy, normalizer: ObsNormalizer) -> None:
+    """Make ``policy`` act on raw observations as it did on ``normalizer``'s output (in place)."""
+    with _no_grad():
         for lin in _first_linears(policy):
-            w = lin.weight * inv[None, :]
+            mean, std = _padded(normalizer, lin.in_features)
+            w = lin.weight / std[None, :]
             lin.bias -= w @ mean
             lin.weight.copy_(w)
+    attach_normalizer(policy, None)
 
 
 def unfold_normalizer(policy, normalizer: ObsNormalizer) -> None:
     """The inverse of :func:`fold_normalizer` (in place): ``W = W' std``, ``b = b' + W' mean``,
     so that ``policy`` acts on ``normalizer``'s output as it did on raw observations."""
-    import torch
-
-    mean = torch.as_tensor(normalizer.mean, dtype=torch.float32)
-    std = torch.as_tensor(normalizer.std, dtype=torch.float32)
-    with torch.no_grad():
+    with _no_grad():
         for lin in _first_linears(policy):
+            mean, std = _padded(normalizer, lin.in_features)
             lin.bias += lin.weight @ mean
             lin.weight.mul_(std[None, :])
+    attach_normalizer(policy, normalizer)
+
+
+def _no_grad():
+    import torch
+
+    return torch.no_grad()
+
+
+def widen_for_goal_zoom(model, normalizer: ObsNormalizer, zoom: float, seed: int):
+    """A copy of ``model`` (trained on ``normalizer``'s output, without a goal zoom) that also
+    reads :class:`~tunnelpark_gym.features.GoalZoom`'s features, acting exactly as ``model``
+    did: every weight is copied and the first layers' weights on the new features are 0, so
+    that training (e.g. a DAgger round) starts from ``model``'s behaviour and learns to use
+    them. Raises ``ValueError`` when ``model`` has a features extractor of its own."""
+    import torch
+    from stable_baselines3.common.torch_layers import FlattenExtractor
+
+    if not isinstance(model.policy.features_extractor, FlattenExtractor):
+        name = type(model.policy.features_extractor).__name__
+        raise ValueError(f"widen_for_goal_zoom: the model already has a {name} extractor")
+    old = model.policy
+    arch = old.net_arch if isinstance(old.net_arch, dict) else {"pi": old.net_arch}
+    act = {torch.nn.Tanh: "tanh", torch.nn.ReLU: "relu"}.get(old.activation_fn)
+    if act is None:
+        raise ValueError(f"widen_for_goal_zoom: unknown activation {old.activation_fn!r}")
+    spec = PolicySpec(tuple(arch["pi"]), act, float(old.log_std.mean()), goal_zoom=zoom)
+    new = make_ppo(model.observation_space, model.action_space, spec, seed)
+    src = old.state_dict()
+    dst = new.policy.state_dict()
+    n = model.observation_space.shape[0]
+    with torch.no_grad():
+        for key, value in src.items():
+            target = dst[key]
+            if target.shape == value.shape:
+                target.copy_(value)
+            elif target.dim() == 2 and target.shape[0] == value.shape[0] and value.shape[1] == n:
+                target.zero_()
+                target[:, :n] = value  # a first layer: the new features start unweighted
+            else:
+                raise ValueError(f"widen_for_goal_zoom: {key} {tuple(value.shape)} does not fit")
+    new.policy.load_state_dict(dst)
+    attach_normalizer(new.policy, normalizer)
+    return new
 
 
 def load_for_training(path: str | os.PathLike, device: str = "cpu"):
@@ -1274,6 +1358,12 @@ def add_fit_arguments(parser) -> None:
     parser.add_argument("--activation", choices=("relu", "tanh"), default=s.activation)
     parser.add_argument("--log-std-init", type=float, default=s.log_std_init)
     parser.add_argument(
+        "--goal-zoom", type=float, default=s.goal_zoom, metavar="M",
+        help="> 0: the network also reads tanh(goal offset / M metres), a magnified view of the "
+        "last metre (tunnelpark_gym.features.GoalZoom); with train_dagger --init-model of a "
+        "model without it, the model is widened with zero weights on the new inputs (0: off)",
+    )  # fmt: skip
+    parser.add_argument(
         "--no-mirror", action="store_true",
         help="do not add the left-right mirror image of every training state",
     )  # fmt: skip
@@ -1294,4 +1384,5 @@ def fit_settings(args, **bc_fields) -> tuple[BCConfig, PolicySpec]:
         mirror=not args.no_mirror,
         **bc_fields,
     )
-    return config, PolicySpec(tuple(args.net_arch), args.activation, args.log_std_init)
+    spec = PolicySpec(tuple(args.net_arch), args.activation, args.log_std_init, args.goal_zoom)
+    return config, spec

@@ -38,6 +38,7 @@ from .learning import (
     PolicySpec,
     action_mse,
     add_fit_arguments,
+    attach_normalizer,
     export_ppo,
     fit_settings,
     load_minari,
@@ -113,6 +114,7 @@ def fit(
     model = make_ppo(
         observation_space, gym.spaces.Box(-1.0, 1.0, (2,), np.float32), spec, config.seed
     )
+    attach_normalizer(model.policy, normalizer)
     history = train_bc(model.policy, normalizer, train, val, config, progress=progress)
     return model, normalizer, history, train, val
 

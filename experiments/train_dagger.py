@@ -54,6 +54,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from tunnelpark_gym.features import GoalZoom
+
 from .learning import (
     ENV_ID,
     LABELLERS,
@@ -68,6 +70,7 @@ from .learning import (
     action_mse,
     add_expert_arguments,
     add_fit_arguments,
+    attach_normalizer,
     data_seeds,
     export_ppo,
     fit_settings,
@@ -77,6 +80,7 @@ from .learning import (
     records_to_demos,
     seed_everything,
     train_bc,
+    widen_for_goal_zoom,
     with_mirror,
 )
 
@@ -299,6 +303,7 @@ def run_dagger(
     if init_model is None:
         normalizer = _fit_normalizer(data, config.bc.mirror)
         model = make_ppo(obs_space, act_space, config.policy, config.seed)
+        attach_normalizer(model.policy, normalizer)
         model_path = _fit_round(model, normalizer, data, bc0, st0, out, config, progress, command)
     else:
         model, normalizer = init_model
@@ -335,6 +340,7 @@ def run_dagger(
         if config.from_scratch:
             normalizer = _fit_normalizer(data, config.bc.mirror)
             model = make_ppo(obs_space, act_space, config.policy, config.seed + r)
+            attach_normalizer(model.policy, normalizer)
             epochs = config.epochs
         else:
             epochs = config.epochs_per_round
@@ -607,6 +613,12 @@ def main(argv: list[str] | None = None) -> int:
             )
         try:
             init_model = load_for_training(args.init_model)
+            model, norm = init_model
+            if config.policy.goal_zoom and not isinstance(
+                model.policy.features_extractor, GoalZoom
+            ):
+                model = widen_for_goal_zoom(model, norm, config.policy.goal_zoom, config.seed)
+                init_model = (model, norm)
         except (FileNotFoundError, ValueError) as exc:
             raise SystemExit(f"train_dagger: {exc}") from None
     evaluate_fn = None

@@ -199,6 +199,81 @@ def test_folded_normaliser_acts_on_raw_observations_as_before():
     np.testing.assert_allclose(value_after.numpy(), value_before.numpy(), atol=1e-4)
 
 
+def _near_goal_obs(env, n: int, rng) -> np.ndarray:
+    """Observations with the goal within 1 m of the car (obs[2:4] are metres / 20)."""
+    obs = np.stack([env.observation_space.sample() for _ in range(n)])
+    obs[:, 2:4] = rng.uniform(-0.05, 0.05, (n, 2))
+    return obs
+
+
+def test_goal_zoom_reads_the_goal_in_metres_through_fold_export_and_load(tmp_path):
+    """``PolicySpec.goal_zoom``: the network reads [obs, tanh(goal metres / zoom)] of the raw
+    observation whether it is fed standardised observations (training) or, folded and saved,
+    raw ones; the saved zip loads through SB3 and for further training with the same actions."""
+    from stable_baselines3 import PPO
+
+    from tunnelpark_gym.features import GoalZoom
+
+    rng = np.random.default_rng(4)
+    env = gym.make(ENV_ID)
+    obs = _near_goal_obs(env, 64, rng)
+    n = obs.shape[1]
+    norm = L.ObsNormalizer(rng.normal(0, 0.1, n), rng.uniform(0.1, 3, n))
+    model = L.make_ppo(
+        env.observation_space, env.action_space, L.PolicySpec((32, 32), goal_zoom=0.5), 0
+    )
+    ext = model.policy.features_extractor
+    assert isinstance(ext, GoalZoom) and ext.features_dim == n + 2
+    L.attach_normalizer(model.policy, norm)
+    x = torch.as_tensor(norm(obs))
+    with torch.no_grad():
+        feats = ext(x).numpy()
+        before = model.policy.get_distribution(x).distribution.mean.numpy()
+    np.testing.assert_allclose(feats[:, :n], norm(obs), atol=1e-6)
+    np.testing.assert_allclose(feats[:, n:], np.tanh(obs[:, 2:4] * 20.0 / 0.5), atol=1e-5)
+    path = L.export_ppo(model, norm, tmp_path / "z", {})
+    loaded = PPO.load(path, device="cpu")
+    assert isinstance(loaded.policy.features_extractor, GoalZoom)
+    with torch.no_grad():
+        raw_feats = loaded.policy.features_extractor(torch.as_tensor(obs)).numpy()
+    np.testing.assert_allclose(raw_feats[:, n:], feats[:, n:], atol=1e-5)
+    got, _ = loaded.predict(obs, deterministic=True)
+    np.testing.assert_allclose(got, np.clip(before, -1, 1), atol=1e-4)
+    again, _ = L.load_for_training(path)
+    with torch.no_grad():
+        resumed = again.policy.get_distribution(x).distribution.mean.numpy()
+    np.testing.assert_allclose(resumed, before, atol=1e-4)
+    with pytest.raises(ValueError, match="goal_zoom"):
+        L.PolicySpec(goal_zoom=-1.0)
+
+
+def test_widening_for_goal_zoom_keeps_the_actions_and_learns_the_new_inputs():
+    """A model widened with :func:`widen_for_goal_zoom` acts exactly as before (the new inputs
+    start with zero weights) and its loss has a gradient on the new weights."""
+    rng = np.random.default_rng(5)
+    env = gym.make(ENV_ID)
+    obs = _near_goal_obs(env, 64, rng)
+    n = obs.shape[1]
+    norm = L.ObsNormalizer(rng.normal(0, 0.1, n), rng.uniform(0.1, 3, n))
+    model = L.make_ppo(env.observation_space, env.action_space, L.PolicySpec((32, 16)), 1)
+    wide = L.widen_for_goal_zoom(model, norm, 0.5, seed=2)
+    x = torch.as_tensor(norm(obs))
+    with torch.no_grad():
+        want = model.policy.get_distribution(x).distribution.mean.numpy()
+        got = wide.policy.get_distribution(x).distribution.mean.numpy()
+        v_want, v_got = model.policy.predict_values(x), wide.policy.predict_values(x)
+    np.testing.assert_allclose(got, want, atol=1e-5)
+    np.testing.assert_allclose(v_got.numpy(), v_want.numpy(), atol=1e-5)
+    first = wide.policy.mlp_extractor.policy_net[0]
+    assert first.in_features == n + 2 and torch.all(first.weight[:, n:] == 0)
+    target = torch.as_tensor(rng.uniform(-1, 1, (64, 2)), dtype=torch.float32)
+    mean = wide.policy.get_distribution(x).distribution.mean
+    ((mean - target) ** 2).mean().backward()
+    assert first.weight.grad[:, n:].abs().max() > 0
+    with pytest.raises(ValueError, match="already has"):
+        L.widen_for_goal_zoom(wide, norm, 0.5, seed=2)
+
+
 @pytest.mark.parametrize("loss", ["nll", "mse"])
 def test_bc_loss_decreases_and_reproduces_the_labels(minari_dir, tmp_path, loss):
     from stable_baselines3 import PPO
@@ -282,11 +357,15 @@ def test_an_exported_model_loads_for_training_as_it_was_trained(minari_dir, tmp_
         L.load_for_training(path)
 
 
-def test_dagger_from_a_trained_model_starts_from_it(minari_dir, tmp_path):
+@pytest.mark.parametrize("zoom", [0.0, 0.5])
+def test_dagger_from_a_trained_model_starts_from_it(minari_dir, tmp_path, zoom):
+    """Round 0 is the given model (widened for a goal zoom when asked: the same actions), and
+    round 1 trains further from it on the aggregate."""
     from stable_baselines3 import PPO
 
     from experiments.train_bc import fit
     from experiments.train_dagger import DaggerConfig, run_dagger
+    from tunnelpark_gym.features import GoalZoom
 
     demos, _ = L.load_minari(minari_dir, success_only=False)
     env = gym.make(ENV_ID)
@@ -299,9 +378,10 @@ def test_dagger_from_a_trained_model_starts_from_it(minari_dir, tmp_path):
     )  # fmt: skip
     out = tmp_path / "d"
     with L.Collector(1, SHORT, stub_factory) as col:
-        stats = run_dagger(
-            cfg, out, col, demos, progress=False, init_model=L.load_for_training(path)
-        )
+        init = L.load_for_training(path)
+        if zoom:
+            init = (L.widen_for_goal_zoom(*init, zoom, seed=5), init[1])
+        stats = run_dagger(cfg, out, col, demos, progress=False, init_model=init)
     # round 0 is the given model, untrained: the same actions as the BC checkpoint
     r0, given = PPO.load(out / "round_00.zip"), PPO.load(path)
     a0, _ = r0.predict(demos.observations, deterministic=True)
@@ -317,6 +397,8 @@ def test_dagger_from_a_trained_model_starts_from_it(minari_dir, tmp_path):
         new.actions, np.clip(stub_action(new.observations), -1, 1), atol=1e-6
     )
     assert json.loads((out / "round_01.json").read_text())["trained_this_round"] is True
+    r1 = PPO.load(out / "round_01.zip")
+    assert isinstance(r1.policy.features_extractor, GoalZoom) == bool(zoom)
 
 
 def test_train_bc_refuses_to_overwrite(minari_dir, tmp_path):
