@@ -922,7 +922,8 @@ class EpisodeRecord:
     each visited state), ``executed (T, 2)`` (what was applied), the outcome flags and the
     expert's figures (``expert_failed``: its first plan failed, the labels are brakes and are
     not used; ``label_seconds``: wall time spent in the expert; ``cut``: stopped early by the
-    label budget)."""
+    label budget; ``label_counts``: the labeller's ``counts`` of the episode, when it keeps them,
+    e.g. :class:`~tunnelpark_gym.labeller.PlanFollowLabeller`'s labels of each kind)."""
 
     seed: int
     family: str
@@ -938,6 +939,7 @@ class EpisodeRecord:
     label_seconds: float
     error: str = ""
     cut: bool = False
+    label_counts: dict[str, int] = field(default_factory=dict)
 
     @property
     def steps(self) -> int:
@@ -1005,7 +1007,13 @@ def rollout_episode(
         n_replans=int(einfo.get("n_replans", 0)),
         label_seconds=label_s,
         cut=cut,
+        label_counts=_counts_of(expert),
     )
+
+
+def _counts_of(expert) -> dict[str, int]:
+    counts = getattr(expert, "counts", None)
+    return {str(k): int(v) for k, v in counts.items()} if isinstance(counts, dict) else {}
 
 
 def records_to_demos(records: Sequence[EpisodeRecord]) -> Demonstrations:

@@ -242,6 +242,7 @@ class RoundStats:
     val_mse: float = math.nan
     eval_success: dict[str, float] = field(default_factory=dict)
     model: str = ""
+    label_counts: dict[str, int] = field(default_factory=dict)  # labels of each kind, summed
 
 
 def _family_rates(records: Sequence[EpisodeRecord], families) -> tuple[dict, dict]:
@@ -376,6 +377,10 @@ def _record_stats(st: RoundStats, recs: Sequence[EpisodeRecord], families) -> Ro
     st.errors = sum(bool(r.error) for r in recs)
     st.cut = sum(r.cut for r in recs)
     st.label_seconds = float(sum(r.label_seconds for r in recs))
+    st.label_counts = {}
+    for r in recs:
+        for k, v in r.label_counts.items():
+            st.label_counts[k] = st.label_counts.get(k, 0) + v
     return st
 
 
@@ -447,12 +452,15 @@ def _write_summary(out: Path, stats: Sequence[RoundStats], config: DaggerConfig,
         head = list(_CSV_FIELDS)
         head += [f"rollout_success_{f}" for f in fams] + [f"rollout_collision_{f}" for f in fams]
         head += [f"eval_success_{f}" for f in fams]
+        kinds = sorted({k for s in stats for k in s.label_counts})
+        head += [f"labels_{k}" for k in kinds]
         w.writerow(head)
         for s in stats:
             row = [getattr(s, k) for k in _CSV_FIELDS]
             row += [s.rollout_success.get(f, math.nan) for f in fams]
             row += [s.rollout_collision.get(f, math.nan) for f in fams]
             row += [s.eval_success.get(f, math.nan) for f in fams]
+            row += [s.label_counts.get(k, 0) for k in kinds]
             w.writerow(row)
     summary = {
         "command": command,

@@ -7,6 +7,7 @@ checked against that function independently of the planner.
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 from pathlib import Path
@@ -37,10 +38,14 @@ class StubExpert:
     def __init__(self, env):
         self.env = env
         self.calls = 0
+        self.counts = {"stub": 0}  # labels of this episode
         self.info = {"expert_failed": False, "plan_status": "ok", "n_replans": 0}
 
     def predict(self, obs, state=None, episode_start=None, deterministic=True):
         self.calls += 1
+        if self.env.unwrapped.time == 0.0:  # a new episode
+            self.counts = {"stub": 0}
+        self.counts["stub"] += 1
         return stub_action(obs), state
 
 
@@ -490,6 +495,11 @@ def test_dagger_aggregates_expert_labels_not_learner_actions(tmp_path):
     assert np.abs(pred - late.actions).mean() > 0.05
     assert [s.round for s in stats] == [0, 1, 2] and stats[2].beta == 0.0
     assert all(0 < s.new_states <= 4 * 40 for s in stats[1:])
+    # the labeller's counts of each episode are summed per round (every label counted once)
+    assert [s.label_counts.get("stub") for s in stats[1:]] == [s.new_states for s in stats[1:]]
+    with open(out / "rounds.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [int(r["labels_stub"]) for r in rows[1:]] == [s.new_states for s in stats[1:]]
     for name in ("round_00.zip", "round_01.zip", "round_02.zip", "final.zip", "rounds.csv",
                  "dagger.json", "success_per_round.png"):  # fmt: skip
         assert (out / name).is_file(), name
