@@ -607,7 +607,7 @@ def widen_for_goal_zoom(model, normalizer: ObsNormalizer, zoom: float, seed: int
     act = {torch.nn.Tanh: "tanh", torch.nn.ReLU: "relu"}.get(old.activation_fn)
     if act is None:
         raise ValueError(f"widen_for_goal_zoom: unknown activation {old.activation_fn!r}")
-    spec = PolicySpec(tuple(arch["pi"]), act, float(old.log_std.mean()), goal_zoom=zoom)
+    spec = PolicySpec(tuple(arch["pi"]), act, float(old.log_std.detach().mean()), goal_zoom=zoom)
     new = make_ppo(model.observation_space, model.action_space, spec, seed)
     src = old.state_dict()
     dst = new.policy.state_dict()
