@@ -564,7 +564,9 @@ def attach_normalizer(policy, normalizer: ObsNormalizer | None) -> None:
 
 def fold_normalizer(policy, normalizer: ObsNormalizer) -> None:
     """Make ``policy`` act on raw observations as it did on ``normalizer``'s output (in place)."""
-    with _no_grad():
+    import torch
+
+    with torch.no_grad():
         for lin in _first_linears(policy):
             mean, std = _padded(normalizer, lin.in_features)
             w = lin.weight / std[None, :]
@@ -576,18 +578,14 @@ def fold_normalizer(policy, normalizer: ObsNormalizer) -> None:
 def unfold_normalizer(policy, normalizer: ObsNormalizer) -> None:
     """The inverse of :func:`fold_normalizer` (in place): ``W = W' std``, ``b = b' + W' mean``,
     so that ``policy`` acts on ``normalizer``'s output as it did on raw observations."""
-    with _no_grad():
+    import torch
+
+    with torch.no_grad():
         for lin in _first_linears(policy):
             mean, std = _padded(normalizer, lin.in_features)
             lin.bias += lin.weight @ mean
             lin.weight.mul_(std[None, :])
     attach_normalizer(policy, normalizer)
-
-
-def _no_grad():
-    import torch
-
-    return torch.no_grad()
 
 
 def widen_for_goal_zoom(model, normalizer: ObsNormalizer, zoom: float, seed: int):
