@@ -182,16 +182,22 @@ def _drive_then_stop(env, lab, obs, steps: int = 12):
     return obs
 
 
+def _perpendicular_labeller(restart: bool):
+    """``(env, its base env, a labeller with or without restart, first obs)`` of perpendicular
+    scene 3."""
+    env = gym.make("TunnelPark-v0")
+    lab = PlanFollowLabeller(env, config=LabellerConfig(restart=restart))
+    obs, _ = env.reset(seed=3, options={"family": "perpendicular"})
+    return env, env.unwrapped, lab, obs
+
+
 def test_restart_plans_afresh_where_the_car_stands_and_the_plan_moves(prepared):
     """``restart``: a car braked to rest on the plan's moving part gets the first control of a
     plan made from where it stands (which starts at rest and moves off), not the follow law of
     the old plan; without ``restart`` the old plan is kept."""
     labels = {}
     for restart in (False, True):
-        env = gym.make("TunnelPark-v0")
-        base = env.unwrapped
-        lab = PlanFollowLabeller(env, config=LabellerConfig(restart=restart))
-        obs, _ = env.reset(seed=3, options={"family": "perpendicular"})
+        env, base, lab, obs = _perpendicular_labeller(restart)
         lab.predict(obs)
         first = lab.expert.reference()
         obs = _drive_then_stop(env, lab, obs)
@@ -226,10 +232,7 @@ def test_restart_plans_afresh_where_the_car_stands_unparked_at_the_plans_end(pre
     law all but ignores the offset. No second plan while it stands at the new start."""
     labels = {}
     for restart in (False, True):
-        env = gym.make("TunnelPark-v0")
-        base = env.unwrapped
-        lab = PlanFollowLabeller(env, config=LabellerConfig(restart=restart))
-        obs, _ = env.reset(seed=3, options={"family": "perpendicular"})
+        env, base, lab, obs = _perpendicular_labeller(restart)
         goal = base.scenario.goal
         for _ in range(400):  # follow the labels to the goal
             a, _ = lab.predict(obs)
