@@ -7,9 +7,9 @@
 Writes ``OUTDIR/results.csv`` (one row per case), ``OUTDIR/summary.md`` and
 ``OUTDIR/sheet_<folder>.png`` (every case in its local frame, start at the origin: obstacles,
 start and goal footprints, the coarse path coloured by gear). Times are wall seconds measured
-inside the worker around :func:`planners.planner.plan`; every worker first plans a small
+inside the worker around :func:`planners.pipeline.plan`; every worker first plans a small
 synthetic case once and, for the full stage, builds the OCP solvers it may need
-(:func:`planners.tunnel_planner.prepare_solvers`), so that one-off imports and solver builds
+(:func:`planners.tunnel_stage.prepare_solvers`), so that one-off imports and solver builds
 are not charged to a case.
 
 ``--stage full`` adds, per case: the tunnel form used, the TPCAP cost, per-solve OCP times
@@ -46,9 +46,9 @@ from pathlib import Path
 
 import numpy as np
 
-from planners.io import list_cases, load_case
-from planners.planner import STAGES, PlannerConfig, plan
-from planners.types import Configuration, Scenario
+from planners.cases import list_cases, load_case
+from planners.pipeline import STAGES, PlannerConfig, plan
+from planners.datatypes import Configuration, Scenario
 from planners.vehicle import PRESETS, preset
 
 __all__ = [
@@ -133,7 +133,7 @@ class BenchSettings:
 
     ``stage``: "coarse" or "full"; ``preset``: vehicle limits ("paper" = Table I, "tpcap");
     ``time_budget`` (s): per case; ``form`` (full stage): "footprint", "mixed" or "paper"
-    (:meth:`planners.tunnel_planner.OptimiserConfig.paper`); ``compare``: None or "full-ocp"
+    (:meth:`planners.tunnel_stage.OptimiserConfig.paper`); ``compare``: None or "full-ocp"
     (full stage only); ``full_time_limit`` (s): wall-clock limit of each full-OCP solve.
     """
 
@@ -165,9 +165,9 @@ class BenchSettings:
                 raise ValueError(f"BenchSettings.{name} must be a positive number, got {v!r}")
 
     def optimiser(self):
-        """The :class:`~planners.tunnel_planner.OptimiserConfig` of the full stage (imports
+        """The :class:`~planners.tunnel_stage.OptimiserConfig` of the full stage (imports
         casadi)."""
-        from planners.tunnel_planner import OptimiserConfig
+        from planners.tunnel_stage import OptimiserConfig
 
         return OptimiserConfig.paper() if self.form == "paper" else OptimiserConfig(form=self.form)
 
@@ -309,12 +309,12 @@ _WARM_CASE = (
 def _warm_up(settings: BenchSettings, compile: bool = False) -> float:
     """Imports, caches and (full stage) every OCP solver size the stage may need, built before
     any case is timed (``compile``: with compiled NLP functions, see
-    :func:`planners.tunnel_planner.prepare_solvers`). Returns the seconds spent."""
+    :func:`planners.tunnel_stage.prepare_solvers`). Returns the seconds spent."""
     t0 = time.perf_counter()
     scen = Scenario.create(*_WARM_CASE)
     plan(scen, stage="coarse")
     if settings.stage == "full":
-        from planners.tunnel_planner import prepare_solvers
+        from planners.tunnel_stage import prepare_solvers
 
         prepare_solvers(settings.optimiser(), compile=compile)
         plan(scen, preset(settings.preset), settings.planner(), stage="full")

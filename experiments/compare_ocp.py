@@ -34,17 +34,17 @@ import numpy as np
 from tqdm import tqdm
 
 from planners.geometry import ObstacleMap, verify_trajectory
-from planners.io import list_cases, load_case
+from planners.cases import list_cases, load_case
 from planners.optim import SolverSettings
 from planners.optim.full_ocp import FULL_OCP_SETTINGS, solve_full_ocp
-from planners.tunnel_planner import (
+from planners.tunnel_stage import (
     OptimiserConfig,
     optimise,
     prepare_solvers,
     with_start_dwell,
     with_steering_dwells,
 )
-from planners.types import Scenario, Trajectory
+from planners.datatypes import Scenario, Trajectory
 from planners.vehicle import VehicleParams, preset
 
 __all__ = [

@@ -24,8 +24,8 @@ import shutil
 import sys
 from pathlib import Path
 
-from planners.io import benchmark_dir, load_case, write_trajectory_csv
-from planners.planner import STAGES, PlannerConfig, plan, result_summary
+from planners.cases import benchmark_dir, load_case, write_trajectory_csv
+from planners.pipeline import STAGES, PlannerConfig, plan, result_summary
 from planners.vehicle import PRESETS, preset
 
 

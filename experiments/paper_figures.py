@@ -28,9 +28,9 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Polygon as PolygonPatch
 
 from planners.geometry import ObstacleMap, car_corners, verify_trajectory
-from planners.io import load_case
+from planners.cases import load_case
 from planners.optim.full_ocp import solve_full_ocp
-from planners.tunnel_planner import (
+from planners.tunnel_stage import (
     OptimiserConfig,
     optimise,
     solve_on_tunnels,
@@ -38,7 +38,7 @@ from planners.tunnel_planner import (
     with_steering_dwells,
 )
 from planners.tunnels import TunnelSet
-from planners.types import Scenario, Trajectory
+from planners.datatypes import Scenario, Trajectory
 from planners.vehicle import VehicleParams, preset
 
 __all__ = [

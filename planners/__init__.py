@@ -4,7 +4,7 @@ Pure numpy/shapely; CasADi is imported only by the optimiser modules (``planners
 and gymnasium never.
 """
 
-from .types import Configuration, PlanResult, PlanStatus, Scenario, Trajectory, Tunnel
+from .datatypes import Configuration, PlanResult, PlanStatus, Scenario, Trajectory, Tunnel
 from .vehicle import VehicleParams, preset
 
 __all__ = [

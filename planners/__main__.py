@@ -12,8 +12,8 @@ import json
 import sys
 from pathlib import Path
 
-from .io import load_case, write_trajectory_csv
-from .planner import STAGES, PlannerConfig, plan, result_summary
+from .cases import load_case, write_trajectory_csv
+from .pipeline import STAGES, PlannerConfig, plan, result_summary
 from .vehicle import PRESETS, preset
 
 

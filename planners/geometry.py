@@ -13,15 +13,17 @@ verification of a trajectory at samples no more than 2 cm of travel apart.
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
 
-from .types import Scenario, Trajectory
+from .datatypes import Scenario, Trajectory
 from .vehicle import VehicleParams
 
 __all__ = [
     "ObstacleMap",
+    "obstacle_map",
     "VerifyReport",
     "car_corners",
     "disc_centres",
@@ -319,6 +321,29 @@ class ObstacleMap:
         """Whether every one of the ``n`` covering discs at each pose misses the obstacles."""
         centres = disc_centres(poses, vehicle, n)
         return np.all(self.point_distance(centres) >= vehicle.disc_radius(n) + margin, axis=-1)
+
+
+_MAP_CACHE: OrderedDict[tuple[int, bool], ObstacleMap] = OrderedDict()
+_MAP_CACHE_SIZE = 32
+
+
+def obstacle_map(scenario: Scenario, use_region: bool = True) -> ObstacleMap:
+    """The :class:`ObstacleMap` of ``scenario``: the one place the project builds one.
+
+    Cached per scene object (the last 32, keyed by identity: a ``Scenario`` is frozen, so
+    the same object always has the same map), so the planner's stages, the expert and the
+    env's scene checks share one map per scene instead of rebuilding it.
+    """
+    key = (id(scenario), bool(use_region))
+    omap = _MAP_CACHE.get(key)
+    if omap is not None and omap.scenario is scenario:
+        _MAP_CACHE.move_to_end(key)
+        return omap
+    omap = ObstacleMap(scenario, use_region)
+    _MAP_CACHE[key] = omap
+    if len(_MAP_CACHE) > _MAP_CACHE_SIZE:
+        _MAP_CACHE.popitem(last=False)
+    return omap
 
 
 def _points_to_segments(points: np.ndarray, p0: np.ndarray, p1: np.ndarray) -> np.ndarray:

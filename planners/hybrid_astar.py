@@ -50,7 +50,7 @@ import numpy as np
 
 from .geometry import ObstacleMap
 from .reeds_shepp import RSPath, rs_batch, rs_length, rs_length_one
-from .types import PlanStatus, Scenario, wrap_angle
+from .datatypes import PlanStatus, Scenario, wrap_angle
 from .vehicle import VehicleParams
 
 __all__ = [

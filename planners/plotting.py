@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from .geometry import car_corners
-from .types import Scenario, Trajectory
+from .datatypes import Scenario, Trajectory
 from .vehicle import VehicleParams
 
 __all__ = [

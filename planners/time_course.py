@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .hybrid_astar import CoarsePath
-from .types import Trajectory
+from .datatypes import Trajectory
 from .vehicle import VehicleParams
 
 __all__ = ["SpeedProfile", "GridProfile", "TimeCourse", "time_course", "min_time"]

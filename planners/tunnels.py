@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .geometry import ObstacleMap, rect_corners
-from .types import Trajectory, Tunnel
+from .datatypes import Trajectory, Tunnel
 from .vehicle import VehicleParams
 
 __all__ = [

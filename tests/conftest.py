@@ -2,7 +2,7 @@ import os
 
 import pytest
 
-from planners.io import benchmark_dir, list_cases
+from planners.cases import benchmark_dir, list_cases
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 

@@ -8,9 +8,9 @@ import pytest
 
 from experiments import benchmark as bm
 from experiments.benchmark import BenchSettings, CaseRow, main, summarise
-from planners.io import load_case, write_case
-from planners.tunnel_planner import tpcap_cost
-from planners.types import Scenario
+from planners.cases import load_case, write_case
+from planners.tunnel_stage import tpcap_cost
+from planners.datatypes import Scenario
 
 
 def box(x0, y0, x1, y1):
@@ -121,7 +121,7 @@ def test_full_stage_csv_has_every_column_and_consistent_figures(full_run, case_d
 def test_tpcap_cost_column_is_the_cost_of_the_returned_trajectory(case_dir):
     row = bm.run_case(str(case_dir / "b.csv"), "small", BenchSettings(stage="full"))
     assert row.values["success"]
-    from planners.planner import plan
+    from planners.pipeline import plan
 
     res = plan(load_case(case_dir / "b.csv"), config=BenchSettings(stage="full").planner())
     # the planner is deterministic: the same case gives the same trajectory and cost

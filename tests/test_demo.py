@@ -5,7 +5,7 @@ import csv
 import numpy as np
 
 from experiments import demo
-from planners.io import benchmark_dir, load_case
+from planners.cases import benchmark_dir, load_case
 
 
 def test_demo_plans_draws_and_writes_the_case(tmp_path, capsys):

@@ -12,8 +12,8 @@ import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
 
 import tunnelpark_gym  # noqa: F401  (registers the ids)
-from planners.io import benchmark_dir, list_cases
-from planners.types import Configuration, Scenario
+from planners.cases import benchmark_dir, list_cases
+from planners.datatypes import Configuration, Scenario
 from planners.vehicle import VehicleParams
 from tunnelpark_gym.env import OBS_DISTANCE_SCALE, RewardConfig, SuccessCriteria, reward_terms
 from tunnelpark_gym.world import LidarSpec

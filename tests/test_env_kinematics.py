@@ -8,7 +8,7 @@ import pytest
 
 import tunnelpark_gym  # noqa: F401  (registers the ids)
 from planners.kinematics import rollout
-from planners.types import Configuration, Scenario
+from planners.datatypes import Configuration, Scenario
 from planners.vehicle import VehicleParams
 from tunnelpark_gym.env import integrate_control
 

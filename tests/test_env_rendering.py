@@ -8,7 +8,7 @@ import pytest
 from matplotlib.figure import Figure
 
 import tunnelpark_gym  # noqa: F401  (registers the ids)
-from planners.types import Trajectory, Tunnel
+from planners.datatypes import Trajectory, Tunnel
 from tunnelpark_gym.rendering import draw_scene
 
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from planners.geometry import ObstacleMap
-from planners.io import benchmark_dir, list_cases
+from planners.cases import benchmark_dir, list_cases
 from planners.vehicle import VehicleParams
 from tunnelpark_gym.scenarios import (
     FAMILIES,

@@ -8,8 +8,8 @@ import pytest
 import shapely
 
 from planners.geometry import ObstacleMap
-from planners.io import benchmark_dir, list_cases, load_case
-from planners.types import Configuration, Scenario
+from planners.cases import benchmark_dir, list_cases, load_case
+from planners.datatypes import Configuration, Scenario
 from planners.vehicle import VehicleParams
 from tunnelpark_gym.world import LidarSpec, World, convex_parts
 

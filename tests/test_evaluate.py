@@ -19,7 +19,7 @@ from experiments.policies import (
     load_policy,
 )
 from experiments.rollout import EpisodeResult, gear_changes, path_length, run_episode, summarise
-from planners.types import Configuration, Scenario
+from planners.datatypes import Configuration, Scenario
 
 
 def ep(outcome, **kw):

@@ -11,8 +11,8 @@ import pytest
 
 import tunnelpark_gym  # noqa: F401  (registers the ids)
 from planners.kinematics import rk4_step
-from planners.planner import PlannerConfig
-from planners.types import Configuration, Scenario, Trajectory
+from planners.pipeline import PlannerConfig
+from planners.datatypes import Configuration, Scenario, Trajectory
 from planners.vehicle import VehicleParams
 from tunnelpark_gym.env import integrate_control
 from tunnelpark_gym.expert import (

@@ -9,8 +9,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from planners.geometry import ObstacleMap, car_corners, disc_centres, verify_trajectory
-from planners.io import load_case
-from planners.types import Configuration, Scenario, Trajectory
+from planners.cases import load_case
+from planners.datatypes import Configuration, Scenario, Trajectory
 from planners.vehicle import VehicleParams
 
 VEH = VehicleParams()

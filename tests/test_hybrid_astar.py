@@ -17,9 +17,9 @@ from planners.hybrid_astar import (
     SearchDirection,
     hybrid_astar,
 )
-from planners.io import benchmark_dir, load_case
+from planners.cases import benchmark_dir, load_case
 from planners.time_course import time_course
-from planners.types import Configuration, PlanStatus, Scenario
+from planners.datatypes import Configuration, PlanStatus, Scenario
 from planners.vehicle import VehicleParams
 
 VEH = VehicleParams()
@@ -253,7 +253,7 @@ def test_boxed_in_goal_escapes_with_fine_cells():
 @pytest.mark.slow
 @pytest.mark.parametrize("bench", ["tpcap", "liom115"])
 def test_every_benchmark_case_gets_a_verified_coarse_path(bench):
-    from planners.io import list_cases
+    from planners.cases import list_cases
 
     for f in list_cases(benchmark_dir(bench)):
         scen = load_case(f).to_local()

@@ -777,7 +777,7 @@ def test_a_pool_kept_between_runs_serves_the_next_run():
 def test_mirrored_observations_are_those_of_the_mirrored_world():
     from dataclasses import replace
 
-    from planners.types import Configuration
+    from planners.datatypes import Configuration
 
     env = gym.make(ENV_ID)
     for fam, seed in (("perpendicular", 3), ("parallel", 4), ("cluttered", 5)):

@@ -19,7 +19,7 @@ from planners.optim import (
     solve_tunnel_ocp,
     tunnel_problem,
 )
-from planners.types import Configuration, PlanStatus, Trajectory, Tunnel
+from planners.datatypes import Configuration, PlanStatus, Trajectory, Tunnel
 from planners.vehicle import VehicleParams
 
 VEH = VehicleParams()
@@ -244,7 +244,7 @@ def test_convex_pieces_tile_a_non_convex_polygon():
 def test_full_ocp_matches_the_tunnel_ocp_when_nothing_is_close():
     """Far-away obstacles: neither form's constraints bind, both OCPs have the same optimum."""
     from planners.optim.full_ocp import solve_full_ocp
-    from planners.types import Scenario
+    from planners.datatypes import Scenario
 
     d = 15.0
     start, goal = Configuration(0, 0, 0), Configuration(d, 0, 0)
@@ -262,7 +262,7 @@ def test_full_ocp_matches_the_tunnel_ocp_when_nothing_is_close():
 def test_full_ocp_keeps_every_node_clear_of_every_obstacle():
     from planners.geometry import ObstacleMap
     from planners.optim.full_ocp import solve_full_ocp
-    from planners.types import Scenario
+    from planners.datatypes import Scenario
 
     # a block in the middle of a straight run: the guess goes around it on the left
     block = np.array([[6, -1.5], [9, -1.5], [9, 0.8], [6, 0.8]], float)

@@ -1,4 +1,4 @@
-"""The pipeline (planners.planner.plan) and the command line (python -m planners plan)."""
+"""The pipeline (planners.pipeline.plan) and the command line (python -m planners plan)."""
 
 import json
 import subprocess
@@ -8,12 +8,12 @@ import time
 import numpy as np
 import pytest
 
-import planners.planner as planner_mod
+import planners.pipeline as planner_mod
 from planners.__main__ import main
 from planners.geometry import ObstacleMap, verify_trajectory
-from planners.io import benchmark_dir, load_case, read_trajectory_csv, write_case
-from planners.planner import PlannerConfig, plan
-from planners.types import PlanStatus, Scenario
+from planners.cases import benchmark_dir, load_case, read_trajectory_csv, write_case
+from planners.pipeline import PlannerConfig, plan
+from planners.datatypes import PlanStatus, Scenario
 from planners.vehicle import VehicleParams
 
 VEH = VehicleParams()
@@ -85,8 +85,8 @@ def test_wrong_arguments_raise():
 
 
 def test_full_stage_without_its_module(monkeypatch):
-    monkeypatch.setattr(planner_mod, "_tunnel_planner_available", lambda: False)
-    with pytest.raises(ValueError, match="tunnel_planner"):
+    monkeypatch.setattr(planner_mod, "_tunnel_stage_available", lambda: False)
+    with pytest.raises(ValueError, match="tunnel_stage"):
         plan(Scenario.create((0, 0, 0), (8, 2, 0), []), stage="full")
 
 
@@ -164,8 +164,8 @@ def test_time_budget_is_respected():
 
 
 def test_n_fe_and_verify_step_are_handed_on_to_the_optimiser(monkeypatch):
-    from planners import tunnel_planner
-    from planners.tunnel_planner import OptimiserConfig
+    from planners import tunnel_stage
+    from planners.tunnel_stage import OptimiserConfig
 
     # resolution rules: set here overrides the optimiser's, None keeps the optimiser's
     assert PlannerConfig().optimiser_config() == OptimiserConfig()
@@ -182,13 +182,13 @@ def test_n_fe_and_verify_step_are_handed_on_to_the_optimiser(monkeypatch):
 
     # and plan() really hands them on: the stage receives them (a spy around the real optimiser)
     seen = {}
-    real = tunnel_planner.optimise
+    real = tunnel_stage.optimise
 
     def spy(*args, config=None, **kw):
         seen["config"] = config
         return real(*args, config=config.with_(refine=False), **kw)
 
-    monkeypatch.setattr(tunnel_planner, "optimise", spy)
+    monkeypatch.setattr(tunnel_stage, "optimise", spy)
     scen = Scenario.create((0, 0, 0), (8, 0, 0), [box(3, 3, 5, 4)])
     res = plan(scen, VEH, PlannerConfig(n_fe=24, verify_step=0.015), stage="full")
     assert (seen["config"].n_fe, seen["config"].verify_step) == (24, 0.015)

@@ -10,7 +10,7 @@ import tunnelpark_gym  # noqa: F401  (registers the ids)
 from planners.geometry import ObstacleMap, verify_trajectory
 from planners.reeds_shepp import rs_batch
 from planners.time_course import GridProfile
-from planners.types import Configuration, Scenario, Trajectory
+from planners.datatypes import Configuration, Scenario, Trajectory
 from planners.vehicle import VehicleParams
 from tunnelpark_gym import recovery as rc
 from tunnelpark_gym.expert import ExpertConfig, Reference

@@ -217,8 +217,8 @@ def test_grid_profile_under_a_constant_limit_is_the_analytic_minimum_time():
 
 
 def test_the_coarse_stage_result_keeps_every_bound_of_eq_2():
-    from planners.io import benchmark_dir, load_case
-    from planners.planner import plan
+    from planners.cases import benchmark_dir, load_case
+    from planners.pipeline import plan
 
     for veh in (VEH, VehicleParams.tpcap()):
         res = plan(load_case(benchmark_dir("tpcap") / "Case1.csv"), veh, stage="coarse")

@@ -20,7 +20,7 @@ from planners.tunnels import (
     grow_boxes,
     node_times,
 )
-from planners.types import Configuration, Scenario, Trajectory, Tunnel
+from planners.datatypes import Configuration, Scenario, Trajectory, Tunnel
 from planners.vehicle import VehicleParams
 
 VEH = VehicleParams()

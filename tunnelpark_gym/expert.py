@@ -1,7 +1,7 @@
 """The tunnel OCP planner as a closed-loop expert policy for TunnelPark (the env's only planner user).
 
 :class:`PlannerExpert` plans the env's scenario with the full planner
-(:func:`planners.planner.plan`, ``stage="full"``: hybrid A*, tunnels, OCP, exact check) at the
+(:func:`planners.pipeline.plan`, ``stage="full"``: hybrid A*, tunnels, OCP, exact check) at the
 first decision of an episode, then answers every step with the env's normalised action
 
     u_k = u_ff(t_k) - K_k (s_k - s_ref(t_k))          (physical [a, omega], then normalised)
@@ -51,10 +51,10 @@ has it (``certified_tolerance``) nothing is checked or re-solved, however far fr
    states fixed there), warm-started from the plan's nodes spliced onto the state (where
    their tunnel cannot be grown: from the predicted closed loop), tunnels re-grown around that
    guess; the rest of the plan is kept;
-6. **remaining**: :func:`planners.tunnel_planner.optimise` from the current state to the goal
+6. **remaining**: :func:`planners.tunnel_stage.optimise` from the current state to the goal
    on the remaining plan spliced onto the current state (tunnels re-grown, the optimiser's
    recovery ladder, no refinement);
-7. **full**: :func:`planners.planner.plan` from the current state (hybrid A* again).
+7. **full**: :func:`planners.pipeline.plan` from the current state (hybrid A* again).
 
 The first four need no optimiser; :meth:`PlannerExpert.replan` (an explicit re-solve) uses the
 last three by default.
@@ -92,8 +92,8 @@ from planners.geometry import ObstacleMap, verify_trajectory
 from planners.hybrid_astar import CarChecker, DistanceField
 from planners.kinematics import rk4_step
 from planners.optim import SolverSettings
-from planners.planner import PlannerConfig, plan
-from planners.tunnel_planner import (
+from planners.pipeline import PlannerConfig, plan
+from planners.tunnel_stage import (
     OptimiserConfig,
     optimise,
     prepare_solvers,
@@ -101,10 +101,10 @@ from planners.tunnel_planner import (
     with_start_dwell,
 )
 from planners.tunnels import TunnelConfig
-from planners.types import Configuration, PlanResult, PlanStatus, Scenario, Trajectory, Tunnel
+from planners.datatypes import Configuration, PlanResult, PlanStatus, Scenario, Trajectory, Tunnel
 from planners.vehicle import VehicleParams
 
-from .env import integrate_control
+from .dynamics import integrate_control
 from .recovery import RecoveryConfig, clear_stops, joint_steps, recovery_shots
 
 __all__ = [
@@ -962,7 +962,7 @@ class _Tracker:
         self, ref: Reference, state: np.ndarray, t: float, steps: int | None = None
     ) -> tuple[np.ndarray, np.ndarray, bool]:
         """The tracker's closed loop on ``ref`` from ``state`` at env time ``t``, integrated with
-        the env's own step (:func:`tunnelpark_gym.env.integrate_control`: the numbers the env
+        the env's own step (:func:`tunnelpark_gym.dynamics.integrate_control`: the numbers the env
         will produce), for ``steps`` steps or to the reference's end, stopping once parked
         (the env's success criteria). Returns states (K+1, 5), controls (K, 2), parked."""
         base = self.base

@@ -68,7 +68,7 @@ from typing import Any
 
 import numpy as np
 
-from planners.types import wrap_angle
+from planners.datatypes import wrap_angle
 
 from .expert import ExpertConfig, PlannerExpert, Reference
 

@@ -49,10 +49,10 @@ from planners.geometry import ObstacleMap
 from planners.hybrid_astar import CarChecker, DistanceField
 from planners.reeds_shepp import relative_pose, rs_batch
 from planners.time_course import GridProfile
-from planners.types import Trajectory
+from planners.datatypes import Trajectory
 from planners.vehicle import VehicleParams
 
-from .env import integrate_control
+from .dynamics import integrate_control
 
 __all__ = [
     "RecoveryConfig",

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from planners.geometry import car_corners
-from planners.types import Scenario, Trajectory, Tunnel
+from planners.datatypes import Scenario, Trajectory, Tunnel
 from planners.vehicle import VehicleParams
 
 __all__ = ["Renderer", "draw_scene"]

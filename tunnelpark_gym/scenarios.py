@@ -1,6 +1,6 @@
 """Scenario families for TunnelPark: parking lots sampled from a ``np.random.Generator``.
 
-Every family returns a :class:`planners.types.Scenario` (SI units, radians; poses are of the
+Every family returns a :class:`planners.datatypes.Scenario` (SI units, radians; poses are of the
 rear-axle mid-point P) whose start and goal are collision-free by construction and checked
 with :class:`planners.geometry.ObstacleMap` (exact rectangle, grown by a clearance margin).
 
@@ -41,8 +41,8 @@ from types import MappingProxyType
 import numpy as np
 
 from planners.geometry import ObstacleMap
-from planners.io import benchmark_dir, list_cases, load_case
-from planners.types import Configuration, Scenario
+from planners.cases import benchmark_dir, list_cases, load_case
+from planners.datatypes import Configuration, Scenario
 from planners.vehicle import VehicleParams
 
 __all__ = [

@@ -56,7 +56,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planners.types import Scenario
+from planners.datatypes import Scenario
 from planners.vehicle import VehicleParams
 
 __all__ = ["LidarSpec", "World", "BACKENDS", "convex_parts"]

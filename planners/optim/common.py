@@ -37,7 +37,7 @@ import casadi as ca
 import numpy as np
 
 from ..kinematics import bicycle_rhs
-from ..types import Configuration, PlanStatus, Trajectory
+from ..datatypes import Configuration, PlanStatus, Trajectory
 from ..vehicle import VehicleParams
 from . import codegen
 from .codegen import CODEGEN_MODES
@@ -73,7 +73,7 @@ class SolverSettings:
     (about 30 % faster solves here): "cached" (default) loads a library compiled earlier for
     the same problem structure and otherwise uses CasADi's virtual machine; "compile" also
     compiles a missing library now (tens of seconds, once per machine and structure; see
-    :func:`planners.tunnel_planner.prepare_solvers`); "off" never loads one.
+    :func:`planners.tunnel_stage.prepare_solvers`); "off" never loads one.
     ``jit``: CasADi's in-process JIT instead (compiles at every process start, no cache; off).
     ``tol``: the solver's convergence tolerance (on the scaled KKT error); ``constr_viol_tol``:
     the largest constraint violation (dynamics defects, rows; m, rad) it may stop at (None: the

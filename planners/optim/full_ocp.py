@@ -36,7 +36,7 @@ import casadi as ca
 import numpy as np
 import shapely
 
-from ..types import Scenario, Trajectory
+from ..datatypes import Scenario, Trajectory
 from ..vehicle import VehicleParams
 from .common import OcpSolution, OcpWeights, SolverSettings, StageProblem, boundary_from
 

@@ -11,7 +11,7 @@ Problem (all units SI: m, s, rad)::
 where ``p_j(s) = (x, y) + R(theta) o_j`` is a point of the car at offset ``o_j`` in the vehicle
 frame: a disc centre ``(d_j, 0)`` of eq. (6a) for the paper's form, or a body corner for the
 exact-footprint form. Each slot holds the four half-planes of one oriented box
-(``planners.types.Tunnel.halfplanes``). OCP node ``i`` of ``N_fe`` uses representative box
+(``planners.datatypes.Tunnel.halfplanes``). OCP node ``i`` of ``N_fe`` uses representative box
 ``floor(i * N_R / N_fe)``, which keeps the constraints linear in the box data with a free t_f.
 
 The rows reach the OCP linear in ``(x, y, cos theta, sin theta)`` with four coefficients each
@@ -30,7 +30,7 @@ from dataclasses import dataclass, replace
 import casadi as ca
 import numpy as np
 
-from ..types import Configuration, Trajectory, Tunnel
+from ..datatypes import Configuration, Trajectory, Tunnel
 from ..vehicle import VehicleParams
 from .common import Boundary, OcpSolution, OcpWeights, SolverSettings, StageProblem, boundary_from
 

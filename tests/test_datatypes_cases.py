@@ -5,14 +5,14 @@ import math
 import numpy as np
 import pytest
 
-from planners.io import (
+from planners.cases import (
     case_vector,
     load_case,
     read_trajectory_csv,
     write_case,
     write_trajectory_csv,
 )
-from planners.types import Configuration, PlanResult, PlanStatus, Scenario, Trajectory, Tunnel
+from planners.datatypes import Configuration, PlanResult, PlanStatus, Scenario, Trajectory, Tunnel
 from planners.vehicle import VehicleParams, preset
 
 SQUARE = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], dtype=float)

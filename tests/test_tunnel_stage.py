@@ -9,13 +9,13 @@ import pytest
 from planners.geometry import ObstacleMap, verify_trajectory
 from planners.kinematics import bound_violation
 from planners.optim import euler_defects
-from planners.tunnel_planner import (
+from planners.tunnel_stage import (
     OptimiserConfig,
     optimise,
     tpcap_cost,
     with_start_dwell,
 )
-from planners.types import Configuration, PlanStatus, Scenario, Trajectory
+from planners.datatypes import Configuration, PlanStatus, Scenario, Trajectory
 from planners.vehicle import VehicleParams
 
 VEH = VehicleParams()
@@ -171,7 +171,7 @@ def test_unsafe_candidates_are_never_returned_and_recovery_fixes_them():
 
 def test_prepared_solvers_cover_the_repair_sizes():
     """After prepare_solvers no solve of the stage (first attempt and local repair) builds."""
-    from planners.tunnel_planner import prepare_solvers
+    from planners.tunnel_stage import prepare_solvers
 
     sc, guess = corner_turn()
     cfg = OptimiserConfig(
@@ -281,7 +281,7 @@ def test_config_rejects_bad_values(kwargs, field):
 
 
 def test_steering_waits_at_rest_take_dphi_over_omega_max():
-    from planners.tunnel_planner import with_steering_dwells
+    from planners.tunnel_stage import with_steering_dwells
 
     n = 50
     t = np.linspace(0, 5, n)
@@ -304,7 +304,7 @@ def test_steering_waits_at_rest_take_dphi_over_omega_max():
 
 
 def test_steering_aware_retime_respects_every_bound_and_is_bang_bang_on_a_line():
-    from planners.tunnel_planner import steering_aware_retime
+    from planners.tunnel_stage import steering_aware_retime
 
     d = 20.0
     n = 401
@@ -334,15 +334,15 @@ def test_steering_aware_retime_respects_every_bound_and_is_bang_bang_on_a_line()
 
 # ------------------------------------------------------------------------- end to end
 def _plan_full(case_path, vehicle=VEH):
-    from planners.io import load_case
-    from planners.planner import plan
+    from planners.cases import load_case
+    from planners.pipeline import plan
 
     scenario = load_case(case_path)
     return scenario, plan(scenario, vehicle, stage="full")
 
 
 def test_a_tpcap_case_end_to_end_passes_the_exact_check(tpcap_files):
-    """Hybrid A* -> time course -> tunnels -> OCP -> verify, through planners.planner.plan,
+    """Hybrid A* -> time course -> tunnels -> OCP -> verify, through planners.pipeline.plan,
     checked again here in the file's own frame."""
     case = next(f for f in tpcap_files if f.stem == "Case11")
     scenario, res = _plan_full(case)
@@ -365,8 +365,8 @@ def test_a_tpcap_case_end_to_end_passes_the_exact_check(tpcap_files):
 @pytest.mark.slow
 @pytest.mark.parametrize("preset", ["paper", "tpcap"])
 def test_every_tpcap_case_that_has_a_coarse_path_is_planned_and_verified(tpcap_files, preset):
-    from planners.io import load_case
-    from planners.planner import plan
+    from planners.cases import load_case
+    from planners.pipeline import plan
     from planners.vehicle import preset as vehicle_preset
 
     vehicle = vehicle_preset(preset)
@@ -382,7 +382,7 @@ def test_every_tpcap_case_that_has_a_coarse_path_is_planned_and_verified(tpcap_f
 
 
 def test_denser_attempts_get_more_iterations():
-    from planners.tunnel_planner import attempt_max_iter, attempt_settings
+    from planners.tunnel_stage import attempt_max_iter, attempt_settings
 
     assert attempt_max_iter(100, 60, 60) == 100
     assert attempt_max_iter(100, 30, 60) == 100  # never below the configured limit
