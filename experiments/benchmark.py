@@ -24,7 +24,7 @@ and ``gap_refined`` = relative t_f difference before and after refinement, ``ful
 the full OCP's solution passes the exact check between its nodes). The summary then gives
 per-solve OCP medians/maxima, the ratio on the cases with >= 10 obstacles and the t_f gaps
 (over verified full-OCP solutions separately). ``--figures K`` writes the paper-style Figs.
-8-13 (:mod:`experiments.paper_figures`) for K cases into ``OUTDIR/figures``.
+8-13 (:mod:`planners.figures`) for K cases into ``OUTDIR/figures``.
 
 Columns: the common ones (folder, case, status, success, failed_stage, tf, the stage's times)
 and the stage's own metrics in ``STAGE_COLUMNS`` — add an entry there (and its times in
@@ -47,8 +47,8 @@ from pathlib import Path
 import numpy as np
 
 from planners.cases import list_cases, load_case
-from planners.pipeline import STAGES, PlannerConfig, plan
 from planners.datatypes import Configuration, Scenario
+from planners.pipeline import STAGES, PlannerConfig, plan
 from planners.vehicle import PRESETS, preset
 
 __all__ = [
@@ -112,7 +112,7 @@ STAGE_TIMES: dict[str, tuple[str, ...]] = {
         "total",
     ),
 }
-# --compare full-ocp (see experiments.compare_ocp.full_ocp_fields)
+# --compare full-ocp (see planners.comparison.full_ocp_fields)
 COMPARE_COLUMNS = (
     "full_status",
     "full_tf",
@@ -274,8 +274,8 @@ def run_case(file: str, folder: str, settings: BenchSettings | None = None) -> C
 
 def _compare_full_ocp(scenario, res, vehicle, config: PlannerConfig, settings) -> dict:
     """The full OCP from the tunnel stage's own initial guess (local frame), compared."""
-    from experiments.compare_ocp import full_ocp_fields, initial_guess
-    from planners.geometry import ObstacleMap
+    from planners.comparison import full_ocp_fields, initial_guess
+    from planners.geometry import obstacle_map
     from planners.optim.full_ocp import FULL_OCP_SETTINGS
 
     if res.coarse is None:
@@ -290,7 +290,7 @@ def _compare_full_ocp(scenario, res, vehicle, config: PlannerConfig, settings) -
         guess,
         vehicle,
         ocfg,
-        ObstacleMap(local),
+        obstacle_map(local),
         replace(FULL_OCP_SETTINGS, time_limit=settings.full_time_limit),
         info.get("ocp_time_first"),
         info.get("tf_before_refine") if res.success else None,
@@ -491,7 +491,7 @@ def _full_sections(rows, groups, settings: BenchSettings) -> list[str]:
             shown = ", ".join(tf_[:12]) + (" ..." if len(tf_) > 12 else "")
             lines.append(f"| {name} | {okn}/{len(rs)} | {len(tf_)}: {shown} | {other} |")
     if settings.compare == "full-ocp":
-        from experiments.compare_ocp import summarise as compare_summary
+        from planners.comparison import summarise as compare_summary
 
         mapped = [
             dict(
@@ -524,7 +524,7 @@ def _figure_cases(rows: list[CaseRow], k: int) -> list[CaseRow]:
 
 def write_figures(rows: list[CaseRow], settings: BenchSettings, out: Path, k: int) -> list[Path]:
     """The paper-style Figs. 8-13 for up to ``k`` cases (full stage) into ``out``."""
-    from experiments.paper_figures import _coarse_stage, figures_for_case
+    from planners.figures import coarse_stage, figures_for_case
 
     written: list[Path] = []
     if settings.stage != "full" or k <= 0:
@@ -533,7 +533,7 @@ def write_figures(rows: list[CaseRow], settings: BenchSettings, out: Path, k: in
     out.mkdir(parents=True, exist_ok=True)
     for r in _figure_cases(rows, k):
         scen = load_case(r.file).to_local()
-        coarse, _ = _coarse_stage(scen, vehicle)
+        coarse, _ = coarse_stage(scen, vehicle)
         if coarse is None:
             continue
         paths = figures_for_case(

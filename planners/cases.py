@@ -29,6 +29,8 @@ __all__ = [
     "read_trajectory_csv",
     "benchmark_dir",
     "list_cases",
+    "MissingCasesError",
+    "SHIPPED_SETS",
     "TRAJECTORY_HEADER",
 ]
 
@@ -36,13 +38,35 @@ TRAJECTORY_HEADER = ("t", "x", "y", "theta", "v", "phi", "a", "omega")
 
 _DATA = Path(__file__).resolve().parent / "data"
 
+#: the benchmark sets shipped in ``planners/data/`` (package data of the wheel)
+SHIPPED_SETS = ("tpcap", "liom115")
+
+
+class MissingCasesError(FileNotFoundError, ValueError):
+    """A shipped benchmark folder is absent from this installation.
+
+    Both a :class:`FileNotFoundError` (a file the package needs is missing) and a
+    :class:`ValueError` (what the command-line programs report as a one-line error).
+    """
+
 
 def benchmark_dir(name: str) -> Path:
-    """Folder of a shipped benchmark set: ``"tpcap"`` (20 cases) or ``"liom115"`` (115 cases)."""
+    """Folder of a shipped benchmark set: ``"tpcap"`` (20 cases) or ``"liom115"`` (115 cases).
+
+    Raises :class:`ValueError` for an unknown name and :class:`MissingCasesError` (a
+    ``FileNotFoundError`` and a ``ValueError``) with the remedy when the installation lacks
+    the folder.
+    """
+    if name not in SHIPPED_SETS:
+        raise ValueError(f"unknown benchmark set {name!r}; shipped: {list(SHIPPED_SETS)}")
     p = _DATA / name
     if not p.is_dir():
-        raise ValueError(
-            f"unknown benchmark set {name!r}; shipped: {sorted(x.name for x in _DATA.iterdir())}"
+        raise MissingCasesError(
+            f"the shipped benchmark set {name!r} is missing from this installation ({p} does "
+            "not exist): the package was installed without planners' data files. Reinstall "
+            "tunnelpark from the project (`pip install .`, or a wheel built by `pip wheel .`), "
+            "or give your own case files (a folder of TPCAP CSVs, or "
+            "`env.reset(options={'scenario': 'case.csv'})`)."
         )
     return p
 

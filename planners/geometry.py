@@ -31,6 +31,7 @@ __all__ = [
     "verify_trajectory",
     "dilated_obstacles",
     "CHUNK",
+    "clip_segments",
 ]
 
 CHUNK = 256  # rectangles per vectorised batch (bounds memory at CHUNK x edges)
@@ -75,6 +76,30 @@ def dilated_obstacles(scenario: Scenario, radius: float, resolution: int = 16):
 
     polys = [shapely.Polygon(p).buffer(0) for p in scenario.obstacles]
     return shapely.union_all([p.buffer(radius, quad_segs=resolution) for p in polys])
+
+
+# ------------------------------------------------------------------- segment clipping
+def clip_segments(slabs, parallel: float = 1e-12) -> tuple[np.ndarray, np.ndarray]:
+    """Liang-Barsky (slab) clipping of segments to axis-aligned boxes, vectorised.
+
+    ``slabs`` holds one ``(p, q, lo, hi)`` per axis: the segments ``p + t q`` (t in [0, 1])
+    along that axis and the box's extent ``[lo, hi]`` on it, arrays that broadcast together.
+    Returns ``(t_in, t_out)``: the part of [0, 1] inside every slab, so a segment meets (or
+    touches) its box exactly where ``t_in <= t_out``. A segment with ``|q| <= parallel`` on an
+    axis is parallel to that slab: inside it wholly or not at all. The one clipping routine of
+    the project (rectangle tests here and in the coarse search, the tunnels' strip tests).
+    """
+    t_in: np.ndarray | float = 0.0
+    t_out: np.ndarray | float = 1.0
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # masked below
+        for p, q, lo, hi in slabs:
+            par = np.abs(q) <= parallel
+            t1 = (lo - p) / q
+            t2 = (hi - p) / q
+            t_in = np.maximum(t_in, np.where(par, -np.inf, np.minimum(t1, t2)))
+            t_out = np.minimum(t_out, np.where(par, np.inf, np.maximum(t1, t2)))
+            t_out = np.where(par & ((p < lo) | (p > hi)), -1.0, t_out)
+    return np.asarray(t_in), np.asarray(t_out)
 
 
 # ------------------------------------------------------------------------------ obstacle map
@@ -183,23 +208,12 @@ class ObstacleMap:
         a = self._to_local(self.p0[idx], frames)  # (K, E, 2)
         b = self._to_local(self.p1[idx], frames)
         d = b - a
-        tmin = np.zeros(a.shape[:2])
-        tmax = np.ones(a.shape[:2])
-        for ax, (lo_k, hi_k) in enumerate(((ext[:, 0], ext[:, 1]), (ext[:, 2], ext[:, 3]))):
-            p = a[..., ax]
-            q = d[..., ax]
-            lo_b = lo_k[:, None]
-            hi_b = hi_k[:, None]
-            parallel = np.abs(q) < 1e-12
-            with np.errstate(divide="ignore", invalid="ignore"):
-                t1 = (lo_b - p) / q
-                t2 = (hi_b - p) / q
-            tn = np.where(parallel, -np.inf, np.minimum(t1, t2))
-            tx = np.where(parallel, np.inf, np.maximum(t1, t2))
-            outside = parallel & ((p < lo_b) | (p > hi_b))
-            tmin = np.maximum(tmin, tn)
-            tmax = np.minimum(tmax, tx)
-            tmax = np.where(outside, -1.0, tmax)
+        tmin, tmax = clip_segments(
+            (
+                (a[..., 0], d[..., 0], ext[:, 0, None], ext[:, 1, None]),
+                (a[..., 1], d[..., 1], ext[:, 2, None], ext[:, 3, None]),
+            )
+        )
         hit |= np.any(tmin <= tmax, axis=1)
         rest = ~hit
         if np.any(rest):

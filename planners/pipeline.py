@@ -13,7 +13,6 @@ tunnel-based optimal control problem (``planners.tunnel_stage``).
 from __future__ import annotations
 
 import importlib.util
-import math
 import sys
 import time
 from dataclasses import dataclass, field, replace
@@ -21,10 +20,11 @@ from typing import Any
 
 import numpy as np
 
-from .geometry import ObstacleMap, verify_trajectory
-from .hybrid_astar import CoarsePath, HybridAStar, HybridAStarConfig
-from .time_course import TimeCourse
+from .coarse import CoarsePath, HybridAStar, HybridAStarConfig
+from .coarse.time_course import TimeCourse
 from .datatypes import PlanResult, PlanStatus, Scenario, Tunnel
+from .geometry import obstacle_map, verify_trajectory
+from .validation import check_choice, check_int, check_number, check_type
 from .vehicle import VehicleParams
 
 __all__ = ["PlannerConfig", "plan", "result_summary", "STAGES"]
@@ -56,29 +56,12 @@ class PlannerConfig:
     optimiser: Any = None
 
     def __post_init__(self) -> None:
-        if not isinstance(self.search, HybridAStarConfig):
-            raise ValueError(
-                f"PlannerConfig.search must be a HybridAStarConfig, got {type(self.search).__name__}"
-            )
-        for name in ("time_budget", "verify_step"):
-            val = getattr(self, name)
-            if val is None and name == "verify_step":
-                continue
-            if not (
-                isinstance(val, (int, float))
-                and not isinstance(val, bool)
-                and math.isfinite(val)
-                and val > 0
-            ):
-                raise ValueError(
-                    f"PlannerConfig.{name} must be a finite positive number, got {val!r}"
-                )
-        if self.n_fe is not None and (
-            not isinstance(self.n_fe, (int, np.integer))
-            or isinstance(self.n_fe, bool)
-            or self.n_fe < 2
-        ):
-            raise ValueError(f"PlannerConfig.n_fe must be an integer >= 2, got {self.n_fe!r}")
+        check_type("PlannerConfig", "search", self.search, HybridAStarConfig)
+        check_number("PlannerConfig", "time_budget", self.time_budget, lo=0, lo_open=True)
+        if self.verify_step is not None:
+            check_number("PlannerConfig", "verify_step", self.verify_step, lo=0, lo_open=True)
+        if self.n_fe is not None:
+            check_int("PlannerConfig", "n_fe", self.n_fe, lo=2)
         if self.optimiser is not None:
             # an OptimiserConfig exists only once its module is imported: look it up there
             # (importing it here would import casadi)
@@ -146,18 +129,14 @@ def plan(
     TIMEOUT, UNSAFE_AFTER_VERIFY), wrong arguments raise ``ValueError``.
     """
     t_start = time.perf_counter()
-    if stage not in STAGES:
-        raise ValueError(f"stage must be one of {STAGES}, got {stage!r}")
-    if not isinstance(scenario, Scenario):
-        raise ValueError(f"scenario must be a Scenario, got {type(scenario).__name__}")
+    check_choice("plan", "stage", stage, STAGES)
+    check_type("plan", "scenario", scenario, Scenario)
     vehicle = vehicle or VehicleParams()
-    if not isinstance(vehicle, VehicleParams):
-        raise ValueError(f"vehicle must be a VehicleParams, got {type(vehicle).__name__}")
+    check_type("plan", "vehicle", vehicle, VehicleParams)
     config = config or PlannerConfig()
-    if not isinstance(config, PlannerConfig):
-        raise ValueError(f"config must be a PlannerConfig, got {type(config).__name__}")
-    if time_budget is not None and not (math.isfinite(time_budget) and time_budget > 0):
-        raise ValueError(f"time_budget must be a finite positive number, got {time_budget!r}")
+    check_type("plan", "config", config, PlannerConfig)
+    if time_budget is not None:
+        check_number("plan", "time_budget", time_budget, lo=0, lo_open=True)
     if stage == "full" and not _tunnel_stage_available():
         raise ValueError("stage 'full' needs planners.tunnel_stage, which is not installed")
     budget = config.time_budget if time_budget is None else float(time_budget)
@@ -204,8 +183,8 @@ def plan(
     if stage == "full":
         # The optimiser's initial guess is the paper's Traj_P: the minimum-time speed profile
         # with the path's steer held per primitive (its steering rate is unbounded at steer
-        # changes; the OCP enforces eq. (2)). Measured on TPCAP, a guess that also keeps
-        # |omega| <= Omega_max solved no more cases and no shorter t_f, and lost Case7.
+        # changes; the OCP enforces eq. (2)); see docs/notes/planners.md for why not the
+        # steering-rate-limited course.
         course = TimeCourse(path, vehicle, limit_steer_rate=False)
     else:
         # The coarse stage's own result keeps every bound of eq. (2), omega included, and the
@@ -222,7 +201,7 @@ def plan(
         # ======================================================================
         from . import tunnel_stage
 
-        omap = ObstacleMap(local)
+        omap = obstacle_map(local)
         outcome = tunnel_stage.optimise(
             local,
             traj_p,
@@ -251,7 +230,7 @@ def plan(
     # ------------------------------------------------------------ exact check
     t0 = time.perf_counter()
     report = verify_trajectory(
-        traj_p, ObstacleMap(local), vehicle, max_step=config.coarse_verify_step
+        traj_p, obstacle_map(local), vehicle, max_step=config.coarse_verify_step
     )
     times["verify"] = time.perf_counter() - t0
     info["min_clearance"] = report.min_clearance

@@ -7,8 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .geometry import car_corners
 from .datatypes import Scenario, Trajectory
+from .geometry import car_corners
 from .vehicle import VehicleParams
 
 __all__ = [

@@ -12,12 +12,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from .validation import check_number
+
 __all__ = ["VehicleParams", "PRESETS", "preset"]
-
-
-def _check_positive(name: str, value: float) -> None:
-    if not (isinstance(value, (int, float, np.floating)) and math.isfinite(value) and value > 0):
-        raise ValueError(f"VehicleParams.{name} must be a finite positive number, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -48,7 +45,7 @@ class VehicleParams:
             "phi_max",
             "omega_max",
         ):
-            _check_positive(name, getattr(self, name))
+            check_number("VehicleParams", name, getattr(self, name), lo=0, lo_open=True)
         if self.phi_max >= math.pi / 2:
             raise ValueError(f"VehicleParams.phi_max must be below pi/2, got {self.phi_max!r}")
 

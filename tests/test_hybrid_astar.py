@@ -8,8 +8,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planners.geometry import ObstacleMap, verify_trajectory
-from planners.hybrid_astar import (
+from planners.cases import benchmark_dir, load_case
+from planners.coarse import (
     CoarsePath,
     DistanceField,
     HybridAStar,
@@ -17,9 +17,9 @@ from planners.hybrid_astar import (
     SearchDirection,
     hybrid_astar,
 )
-from planners.cases import benchmark_dir, load_case
-from planners.time_course import time_course
+from planners.coarse.time_course import time_course
 from planners.datatypes import Configuration, PlanStatus, Scenario
+from planners.geometry import ObstacleMap, verify_trajectory
 from planners.vehicle import VehicleParams
 
 VEH = VehicleParams()
@@ -64,7 +64,7 @@ def test_open_field():
     check_path(res.path, scen)
     assert res.path.discs_fit.all()  # nothing near: the two-disc cover fits everywhere
     # in open space the path is about as long as the Reeds-Shepp optimum
-    from planners.reeds_shepp import rs_length
+    from planners.coarse.reeds_shepp import rs_length
 
     assert (
         res.path.length

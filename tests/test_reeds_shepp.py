@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planners.reeds_shepp import (
+from planners.coarse.reeds_shepp import (
     RSPath,
     RSSegment,
     Turn,

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from planners.hybrid_astar import CoarsePath
-from planners.time_course import GridProfile, SpeedProfile, TimeCourse, min_time, time_course
+from planners.coarse import CoarsePath
+from planners.coarse.time_course import GridProfile, SpeedProfile, TimeCourse, min_time, time_course
 from planners.vehicle import VehicleParams
 
 VEH = VehicleParams()

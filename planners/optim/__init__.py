@@ -3,15 +3,8 @@
 The only package of ``planners`` that imports CasADi.
 """
 
-from .common import (
-    SOLVERS,
-    Boundary,
-    OcpSolution,
-    OcpWeights,
-    SolverSettings,
-    boundary_from,
-    euler_defects,
-)
+from .boundary import Boundary, boundary_from, euler_defects
+from .settings import SOLVERS, OcpSolution, OcpWeights, SolverSettings
 from .tunnel_ocp import BoxConstraints, box_constraints, box_index, solve_tunnel_ocp, tunnel_problem
 
 __all__ = [

@@ -38,7 +38,9 @@ import shapely
 
 from ..datatypes import Scenario, Trajectory
 from ..vehicle import VehicleParams
-from .common import OcpSolution, OcpWeights, SolverSettings, StageProblem, boundary_from
+from .boundary import boundary_from
+from .settings import OcpSolution, OcpWeights, SolverSettings
+from .stage_problem import StageProblem
 
 __all__ = ["convex_pieces", "halfplanes_of", "solve_full_ocp", "FULL_OCP_SETTINGS"]
 

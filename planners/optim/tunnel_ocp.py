@@ -32,7 +32,9 @@ import numpy as np
 
 from ..datatypes import Configuration, Trajectory, Tunnel
 from ..vehicle import VehicleParams
-from .common import Boundary, OcpSolution, OcpWeights, SolverSettings, StageProblem, boundary_from
+from .boundary import Boundary, boundary_from
+from .settings import OcpSolution, OcpWeights, SolverSettings
+from .stage_problem import StageProblem
 
 __all__ = [
     "BoxConstraints",
