@@ -40,6 +40,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .coarse import CarChecker, DistanceField
 from .coarse.reeds_shepp import relative_pose, rs_batch
 from .coarse.time_course import GridProfile
 from .datatypes import Configuration, PlanResult, Scenario, Trajectory, Tunnel
@@ -47,11 +48,6 @@ from .geometry import ObstacleMap, VerifyReport, obstacle_map, verify_trajectory
 from .pipeline import PlannerConfig, plan
 from .tunnels import TunnelConfig
 from .vehicle import VehicleParams
-
-try:  # the coarse search's package (planners.hybrid_astar is its older, flat home)
-    from .coarse import CarChecker, DistanceField
-except ImportError:  # pragma: no cover - while planners.coarse is not a package yet
-    from .hybrid_astar import CarChecker, DistanceField
 
 if TYPE_CHECKING:
     from .optim import SolverSettings

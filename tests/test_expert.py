@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 import tunnelpark_gym  # noqa: F401  (registers the ids)
+from planners.datatypes import Configuration, Scenario, Trajectory
 from planners.kinematics import rk4_step
 from planners.pipeline import PlannerConfig
-from planners.datatypes import Configuration, Scenario, Trajectory
 from planners.vehicle import VehicleParams
-from tunnelpark_gym.env import integrate_control
+from tunnelpark_gym.dynamics import integrate_control
 from tunnelpark_gym.expert import (
     DECISIONS,
     ExpertConfig,
@@ -202,6 +202,17 @@ def test_importing_the_env_does_not_import_the_expert():
         "env = gym.make('TunnelPark-v0'); env.reset(seed=0)\n"
         "assert 'tunnelpark_gym.expert' not in sys.modules\n"
         "assert 'casadi' not in sys.modules\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_importing_the_expert_does_not_import_casadi_or_torch():
+    """CasADi comes with the first solve's settings (inside planners.optim), torch never."""
+    code = (
+        "import sys, tunnelpark_gym.expert\n"
+        "from tunnelpark_gym.expert import PlannerExpert, ExpertConfig, Reference\n"
+        "assert 'casadi' not in sys.modules, 'casadi imported'\n"
+        "assert 'torch' not in sys.modules, 'torch imported'\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
 
@@ -471,7 +482,7 @@ def test_replan_rungs_are_checked():
 def test_dense_retry_reuses_the_coarse_stage(monkeypatch):
     """The dense retry optimises the first plan's own Traj_P again (twice the elements,
     retry_margin of clearance) without searching the hybrid A* path again."""
-    from planners import hybrid_astar
+    from planners import coarse as hybrid_astar
     from planners.geometry import ObstacleMap, verify_trajectory
 
     env = gym.make("TunnelPark-v0", family="parallel")

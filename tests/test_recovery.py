@@ -7,13 +7,12 @@ import numpy as np
 import pytest
 
 import tunnelpark_gym  # noqa: F401  (registers the ids)
-from planners.geometry import ObstacleMap, verify_trajectory
-from planners.reeds_shepp import rs_batch
-from planners.time_course import GridProfile
 from planners.datatypes import Configuration, Scenario, Trajectory
+from planners.geometry import ObstacleMap, verify_trajectory
+from planners.session import GridProfile, rs_batch
 from planners.vehicle import VehicleParams
-from tunnelpark_gym import recovery as rc
 from tunnelpark_gym.expert import ExpertConfig, Reference
+from tunnelpark_gym.expert import recovery as rc
 
 VEH = VehicleParams()
 PVEH = VehicleParams(a_max=3.2, omega_max=0.4)  # the expert's planning car (authority 0.8)

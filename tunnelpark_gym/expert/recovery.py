@@ -3,14 +3,14 @@
 A push can leave the car where its plan has no continuation: moving at 3 m/s in a turn at
 full lock, say, with the steering rate bounded by Omega_max, the turn the plan makes next is out
 of reach, and the answer needs a new gear sequence, which only a new search finds (a search and
-an OCP take 0.3-1.5 s here). This module finds such answers in milliseconds, without an
-optimiser, from the plan the expert already has:
+an OCP take a second or so). This module finds such answers without a search or an optimiser,
+from the plan the expert already has:
 
 1. **Stop.** Brake at the planning car's ``a_max`` to rest, the steering moving at its
    ``Omega_max`` towards one of a few targets (held, straight, full lock either way;
    :func:`brake_to_rest`, integrated with the env's own step). A stop whose sweep touches an
    obstacle is dropped.
-2. **Words.** From each stop pose, every Reeds-Shepp word (:func:`planners.reeds_shepp.rs_batch`,
+2. **Words.** From each stop pose, every Reeds-Shepp word (:func:`planners.session.rs_batch`,
    turning radius at ``steer_fraction`` of Phi_max) to the reference's state at each of its
    joints (:func:`joint_steps`: steps from ``behind`` s before the car's step on, about
    ``joint_spacing`` m apart, every gear change and the goal). Ranked by length plus
@@ -28,13 +28,16 @@ optimiser, from the plan the expert already has:
    ``Omega_max / speed``. The poses are integrated from that steer (eq. 1 in the travel) and the
    segment lengths corrected by damped Gauss-Newton until the shot ends exactly at the joint's
    pose (:func:`drivable_shot`). Its speed is the minimum-time profile under ``v_max``,
-   ``a_max`` and ``|v| <= Omega_max / |d phi / ds|`` (:class:`planners.time_course.GridProfile`)
+   ``a_max`` and ``|v| <= Omega_max / |d phi / ds|`` (:class:`planners.session.GridProfile`)
    from rest, stopping at its gear changes and reaching the joint's speed (:func:`_timed`). The
    shot is checked exactly with ``margin``.
 
 :func:`recovery_shots` yields the candidates best first as :class:`Shot` (the stop and the shot
 as one trajectory, and the joint it ends at); the expert follows its own reference after the
-joint and certifies the whole by its predicted closed loop. Units: metres, seconds, radians.
+joint and certifies the whole by its predicted closed loop. The scene is given as a
+:class:`planners.session.PlanningSession` (or an obstacle map, of which one is made). Units:
+metres, seconds, radians. (Its one job is the recover rung's manoeuvre; it is a few lines over
+600 because the shot's fit, time course and screening belong together.)
 """
 
 from __future__ import annotations
@@ -45,14 +48,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planners.geometry import ObstacleMap
-from planners.hybrid_astar import CarChecker, DistanceField
-from planners.reeds_shepp import relative_pose, rs_batch
-from planners.time_course import GridProfile
 from planners.datatypes import Trajectory
+from planners.session import (
+    DistanceField,
+    GridProfile,
+    ObstacleMap,
+    PlanningSession,
+    relative_pose,
+    rs_batch,
+)
+from planners.validation import check_int, check_number
 from planners.vehicle import VehicleParams
 
-from .dynamics import integrate_control
+from ..dynamics import integrate_control
 
 __all__ = [
     "RecoveryConfig",
@@ -101,10 +109,9 @@ class RecoveryConfig:
     sample_dt: float = 0.02
 
     def __post_init__(self) -> None:
+        own = "RecoveryConfig"
         for name in ("screen_margin", "margin", "behind", "gear_change_cost", "min_stretch"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ValueError(f"RecoveryConfig.{name} must be a number >= 0, got {v!r}")
+            check_number(own, name, getattr(self, name), lo=0.0)
         for name in (
             "joint_spacing",
             "steer_slope",
@@ -113,17 +120,10 @@ class RecoveryConfig:
             "brake_step",
             "sample_dt",
         ):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"RecoveryConfig.{name} must be a positive number, got {v!r}")
-        if not (isinstance(self.steer_fraction, (int, float)) and 0.0 < self.steer_fraction <= 1.0):
-            raise ValueError(
-                f"RecoveryConfig.steer_fraction must be in (0, 1], got {self.steer_fraction!r}"
-            )
+            check_number(own, name, getattr(self, name), lo=0.0, lo_open=True)
+        check_number(own, "steer_fraction", self.steer_fraction, lo=0.0, hi=1.0, lo_open=True)
         for name in ("words_per_joint", "chunk", "max_screened", "tries"):
-            v = getattr(self, name)
-            if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
-                raise ValueError(f"RecoveryConfig.{name} must be an integer >= 1, got {v!r}")
+            check_int(own, name, getattr(self, name), lo=1)
 
 
 @dataclass(frozen=True, eq=False)
@@ -462,28 +462,39 @@ def _after(first: Trajectory | None, second: Trajectory) -> Trajectory:
     return Trajectory(t, states, controls)
 
 
+def _session(scene: PlanningSession | ObstacleMap, vehicle, field=None) -> PlanningSession:
+    """``scene`` as a planning session (one made on it when it is an obstacle map)."""
+    if isinstance(scene, PlanningSession):
+        return scene
+    return PlanningSession.of_map(scene, vehicle, field)
+
+
 def clear_stops(
-    state, omap: ObstacleMap, vehicle: VehicleParams, config: RecoveryConfig | None = None
+    state,
+    scene: PlanningSession | ObstacleMap,
+    vehicle: VehicleParams,
+    config: RecoveryConfig | None = None,
 ) -> list[tuple[Trajectory | None, np.ndarray]]:
     """The stops of ``state`` [x, y, theta, v, phi] whose sweep misses every obstacle (exact
     car rectangle every ``brake_step`` s, at most 6 cm of travel at 3 m/s): braking at
     ``vehicle.a_max`` with the steering moving towards its held value, straight, and full lock
-    either way (:func:`brake_to_rest`). Each as (the braking trajectory or None for a car at
-    rest, the state at rest). Empty when the car cannot stop clear of everything."""
+    either way (:func:`brake_to_rest`), in ``scene`` (a planning session or an obstacle map).
+    Each as (the braking trajectory or None for a car at rest, the state at rest). Empty when
+    the car cannot stop clear of everything."""
     cfg = config or RecoveryConfig()
     state = np.asarray(state, float)
     if abs(state[3]) < 1e-9:
         return [(None, state)]
+    session = _session(scene, vehicle)
     stops = []
     seen: set[float] = set()
-    body = np.array(vehicle.body_box())
     for target in (state[4], 0.0, vehicle.phi_max, -vehicle.phi_max):
         key = round(float(target), 9)
         if key in seen:
             continue
         seen.add(key)
         brake = brake_to_rest(state, vehicle, float(target), cfg.brake_step)
-        if not np.any(omap.rects_collide(brake.states[:, :3], body)):
+        if not np.any(session.collides(brake.states[:, :3], 0.0, vehicle)):
             stops.append((brake, brake.states[-1]))
     return stops
 
@@ -492,7 +503,7 @@ def recovery_shots(
     state,
     joint_states: np.ndarray,
     rest: np.ndarray,
-    omap: ObstacleMap,
+    scene: PlanningSession | ObstacleMap,
     vehicle: VehicleParams,
     config: RecoveryConfig | None = None,
     field: DistanceField | None = None,
@@ -503,8 +514,9 @@ def recovery_shots(
     shot may join it (x, y, theta, v, phi; :func:`joint_steps`), ``rest`` (T,): the
     reference's travel (m) left after each. ``vehicle``: the car the shots are made for (the
     expert's planning car: its a_max and Omega_max bound the stop and the time course).
-    ``field``: the scenario's distance field for the screening's pre-test (built here when
-    None; a caller that recovers often keeps one per scenario); ``stops``: the
+    ``scene``: the scene's planning session (or its obstacle map, with ``field`` its distance
+    field if the caller has one; a caller that recovers often keeps one session per scene, so
+    that the distance field of the screening's pre-test is built once); ``stops``: the
     :func:`clear_stops` of ``state`` if the caller has them already. Every yielded shot has been
     checked exactly with the config's ``margin`` along its samples; the caller certifies it as
     driven."""
@@ -517,14 +529,13 @@ def recovery_shots(
     speed = np.abs(js[:, 3])
     moving = speed > 0.05
     gear_at = np.where(js[:, 3] >= 0.0, 1.0, -1.0)
-    if field is None:
-        field = DistanceField(omap.scenario)
-    checker = CarChecker(omap, field, vehicle, cfg.screen_margin)
+    session = _session(scene, vehicle, field)
+    checker = session.checker(cfg.screen_margin, vehicle)
     phi_arc = cfg.steer_fraction * vehicle.phi_max
     radius = vehicle.wheelbase / math.tan(phi_arc)
 
     # 1. the stops
-    stops = clear_stops(state, omap, vehicle, cfg) if stops is None else stops
+    stops = clear_stops(state, session, vehicle, cfg) if stops is None else stops
     if not stops:
         return
 
@@ -546,7 +557,6 @@ def recovery_shots(
     wi, ci = np.unravel_index(order, cost.shape)
     si, ti = np.divmod(ci, n_t)
     seen_paths: set[tuple] = set()
-    fine_box = np.array(vehicle.body_box(cfg.margin))
     yielded = 0
     c0, size = 0, min(16, cfg.chunk)  # a small first chunk: the best word is often free
     while c0 < len(order):
@@ -591,7 +601,7 @@ def recovery_shots(
                 continue
             segs, fitted = fit
             poses = np.vstack([p for p, _, _ in segs])
-            if np.any(omap.rects_collide(poses[::2], fine_box)):
+            if np.any(session.collides(poses[::2], cfg.margin, vehicle)):
                 seen_paths.add(key)  # the same word to the next joints bulges the same way
                 continue
             timed = _timed(segs, fitted, float(end[4]), float(js[k, 4]), vehicle, v_end,
