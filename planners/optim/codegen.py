@@ -28,6 +28,8 @@ from pathlib import Path
 
 import casadi as ca
 
+from .settings import CODEGEN_MODES
+
 __all__ = [
     "CODEGEN_MODES",
     "COMPILE_FLAGS",
@@ -39,7 +41,6 @@ __all__ = [
     "compile_library",
 ]
 
-CODEGEN_MODES = ("off", "cached", "compile")
 COMPILE_FLAGS = ("-O1",)  # -O2 compiles 2.5x longer for no measurable gain here
 
 

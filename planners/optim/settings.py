@@ -8,7 +8,9 @@ from typing import Any
 
 from ..datatypes import PlanStatus, Trajectory
 from ..validation import check_choice, check_int, check_number
-from .codegen import CODEGEN_MODES
+
+#: how the NLP functions are evaluated (see :mod:`planners.optim.codegen`)
+CODEGEN_MODES = ("off", "cached", "compile")
 
 __all__ = ["SOLVERS", "LINEAR_SOLVERS", "SolverSettings", "OcpWeights", "OcpSolution"]
 
