@@ -8,7 +8,10 @@ with ``gymnasium.make`` (so with the registered wrappers) and reset whenever an 
 Printed: steps/s counting everything (``total``), counting only ``step`` calls
 (``step-only``) and per second of this process's CPU time (everything; less sensitive to other
 work on the machine), the median ``reset`` time per generated family, and the same loop for
-``SyncVectorEnv`` and ``AsyncVectorEnv`` of K envs. With ``--vs-highway`` highway-env's
+``SyncVectorEnv`` and ``AsyncVectorEnv`` of K envs, and a table of the natively batched env
+(``gym.make_vec("TunnelPark-v0", num_envs=N)``, autoreset included) at N = 1, 16, 64, 256, 1024
+(``--native-sizes``) with its ratio to the single env's total steps/s of the same run, and the
+load average (other work on the machine moves both; the ratio less). With ``--vs-highway`` highway-env's
 ``parking-v0`` runs the same single-env loop in the same process and the ratio is printed
 (highway-env is an optional extra: ``pip install highway-env``).
 """
@@ -16,6 +19,7 @@ work on the machine), the median ``reset`` time per generated family, and the sa
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import time
@@ -71,6 +75,24 @@ def run_vector(env: gym.vector.VectorEnv, actions: np.ndarray, seed: int, desc: 
     return {"steps": steps, "seconds": total, "total_sps": steps / total}
 
 
+def run_native(
+    n: int, steps: int, family: str, rays: int, seed: int, workers: int, warmup: int
+) -> dict:
+    """Steps/s of the natively batched env of ``n`` cars over ``steps`` batch steps after
+    ``warmup`` untimed ones (episodes under way, scene workers started), autoresets included."""
+    venv = gym.make_vec(
+        ENV_ID, num_envs=n, family=family, lidar={"n_rays": rays}, scene_workers=workers
+    )
+    rng = np.random.default_rng(seed)
+    actions = rng.uniform(-1.0, 1.0, (warmup + steps, n, 2)).astype(np.float32)
+    venv.reset(seed=seed)
+    for a in actions[:warmup]:  # the first call also compiles the kernels (cached on disk)
+        venv.step(a)
+    res = run_vector(venv, actions[warmup:], seed, f"native x{n}")
+    venv.close()
+    return res
+
+
 def reset_times(env: gym.Env, family: str, n: int, seed: int) -> float:
     """Median wall time (s) of ``reset`` with scenarios of ``family``."""
     env.reset(seed=seed, options={"family": family})
@@ -118,6 +140,25 @@ def build_parser() -> argparse.ArgumentParser:
         help="steps of parking-v0 (default 2000; it is slow)",
     )
     ap.add_argument("--no-vector", action="store_true", help="skip the vector-env runs")
+    ap.add_argument(
+        "--native-sizes",
+        type=int,
+        nargs="*",
+        default=[1, 16, 64, 256, 1024],
+        help="batch sizes of the native vector env (default 1 16 64 256 1024; none: skip)",
+    )
+    ap.add_argument(
+        "--native-steps", type=int, default=300, help="timed batch steps per size (default 300)"
+    )
+    ap.add_argument(
+        "--native-warmup", type=int, default=150, help="untimed batch steps first (default 150)"
+    )
+    ap.add_argument(
+        "--scene-workers",
+        type=int,
+        default=1,
+        help="also measure with this many scene workers (default 1; 0: in-process only)",
+    )
     ap.add_argument("--seed", type=int, default=0, help="seed of actions and scenarios")
     return ap
 
@@ -127,6 +168,10 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.steps < 1 or args.num_envs < 1 or args.rays < 0 or args.resets < 1:
         parser.error("--steps, --num-envs and --resets must be >= 1, --rays >= 0")
+    if any(n < 1 for n in args.native_sizes) or args.native_steps < 1 or args.native_warmup < 1:
+        parser.error("--native-sizes, --native-steps and --native-warmup must be >= 1")
+    if args.scene_workers < 0:
+        parser.error("--scene-workers must be >= 0")
     if args.vs_highway:
         highway = make_highway()  # fail early, before the long runs
     rng = np.random.default_rng(args.seed)
@@ -154,6 +199,27 @@ def main(argv: list[str] | None = None) -> int:
             print(
                 f"{mode:5s} vector of {k}: {res['total_sps']:,.0f} steps/s ({res['steps']} steps)"
             )
+    if args.native_sizes:
+        from tunnelpark_gym.vector import KERNEL
+
+        load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
+        print(
+            f"native batch (gym.make_vec, kernel {KERNEL}, {args.native_steps} batch steps "
+            f"after {args.native_warmup}, autoresets included; load average {load}):"
+        )
+        cols = [0] + ([args.scene_workers] if args.scene_workers else [])
+        head = "".join(f" {'steps/s w=' + str(w):>14s} {'vs single':>9s}" for w in cols)
+        print(f"{'N':>6s}{head}")
+        for n in args.native_sizes:
+            row = f"{n:6d}"
+            for w in cols:
+                res = run_native(
+                    n, args.native_steps, args.family, args.rays, args.seed, w, args.native_warmup
+                )
+                ratio = res["total_sps"] / single["total_sps"]
+                row += f" {res['total_sps']:14,.0f} {ratio:8.1f}x"
+            print(row)
+        print("(w: scene_workers, processes drawing the autoresets' scenes ahead)")
     if args.vs_highway:
         h_actions = rng.uniform(-1.0, 1.0, (args.highway_steps, 2)).astype(np.float32)
         hw = run_single(highway, h_actions, args.seed, "parking-v0")

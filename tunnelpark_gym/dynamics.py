@@ -10,19 +10,9 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-from planners.kinematics import bicycle_rhs
 from planners.vehicle import VehicleParams
 
 __all__ = ["integrate_control"]
-
-
-def _saturation_time(value: float, rate: float, bound: float) -> float:
-    """Time (s) at which ``value + rate t`` reaches +-``bound``; 0 if already pushed past it."""
-    if rate > 0.0:
-        return 0.0 if value >= bound else (bound - value) / rate
-    if rate < 0.0:
-        return 0.0 if value <= -bound else (-bound - value) / rate
-    return math.inf
 
 
 def integrate_control(
@@ -55,47 +45,56 @@ def integrate_control(
 
 
 def _integrate(x, y, th, v, phi, a, omega, dt, vmax, pmax, wb, substeps):
-    """:func:`integrate_control` on plain floats (the env's hot path)."""
+    """:func:`integrate_control` on plain floats (the env's hot path).
+
+    Written with nothing but arithmetic and ``math`` so that the vector env compiles this very
+    function with numba (:mod:`tunnelpark_gym.vector.kernels`): one integrator for both envs.
+    """
     v = vmax if v > vmax else (-vmax if v < -vmax else v)
     phi = pmax if phi > pmax else (-pmax if phi < -pmax else phi)
     v_end = v + a * dt
     phi_end = phi + omega * dt
-    if -vmax <= v_end <= vmax and -pmax <= phi_end <= pmax:
-        # linear v and phi stay inside their bounds: one piece (the common case)
-        tv = tp = math.inf
-        cuts: tuple[float, ...] = (dt,)
-    else:
-        tv = _saturation_time(v, a, vmax)
-        tp = _saturation_time(phi, omega, pmax)
-        cuts = tuple(sorted({t for t in (tv, tp) if 0.0 < t < dt})) + (dt,)
+    tv = math.inf  # when v (phi) reaches its bound; inf: not within this step
+    tp = math.inf
+    if not (-vmax <= v_end <= vmax and -pmax <= phi_end <= pmax):
+        # the instants where linear v or phi reach +-bound (0 if already pushed past it)
+        if a > 0.0:
+            tv = 0.0 if v >= vmax else (vmax - v) / a
+        elif a < 0.0:
+            tv = 0.0 if v <= -vmax else (-vmax - v) / a
+        if omega > 0.0:
+            tp = 0.0 if phi >= pmax else (pmax - phi) / omega
+        elif omega < 0.0:
+            tp = 0.0 if phi <= -pmax else (-pmax - phi) / omega
+    # the pieces end at the cuts inside (0, dt), in time order, then at dt
+    ca = tv if 0.0 < tv < dt else dt
+    cb = tp if 0.0 < tp < dt else dt
     t0 = 0.0
-    for t1 in cuts:
+    for t1 in (min(ca, cb), max(ca, cb), dt):
+        if t1 <= t0:
+            continue
         a_eff = a if tv > t0 else 0.0
         om_eff = omega if tp > t0 else 0.0
         span = t1 - t0
-        n = substeps if t1 - t0 == dt else max(1, math.ceil(substeps * span / dt - 1e-9))
+        n = substeps if span == dt else max(1, math.ceil(substeps * span / dt - 1e-9))
         h = span / n
         h2 = 0.5 * h
         h6 = h / 6.0
         for _ in range(n):
-            k1 = bicycle_rhs(x, y, th, v, phi, a_eff, om_eff, wb, math)
-            k2 = bicycle_rhs(
-                x + h2 * k1[0], y + h2 * k1[1], th + h2 * k1[2], v + h2 * k1[3], phi + h2 * k1[4],
-                a_eff, om_eff, wb, math,
-            )  # fmt: skip
-            k3 = bicycle_rhs(
-                x + h2 * k2[0], y + h2 * k2[1], th + h2 * k2[2], v + h2 * k2[3], phi + h2 * k2[4],
-                a_eff, om_eff, wb, math,
-            )  # fmt: skip
-            k4 = bicycle_rhs(
-                x + h * k3[0], y + h * k3[1], th + h * k3[2], v + h * k3[3], phi + h * k3[4],
-                a_eff, om_eff, wb, math,
-            )  # fmt: skip
-            x += h6 * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0])
-            y += h6 * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1])
-            th += h6 * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2])
-            v += h6 * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3])
-            phi += h6 * (k1[4] + 2.0 * (k2[4] + k3[4]) + k4[4])
+            # classical RK4 on eq. (1): d/dt (x, y, theta) = v (cos theta, sin theta,
+            # tan(phi) / L_W), d/dt (v, phi) = (a, omega)  (planners.kinematics.bicycle_rhs)
+            k1x, k1y, k1t = v * math.cos(th), v * math.sin(th), v * math.tan(phi) / wb
+            t2, v2, p2 = th + h2 * k1t, v + h2 * a_eff, phi + h2 * om_eff
+            k2x, k2y, k2t = v2 * math.cos(t2), v2 * math.sin(t2), v2 * math.tan(p2) / wb
+            t3, v3, p3 = th + h2 * k2t, v + h2 * a_eff, phi + h2 * om_eff
+            k3x, k3y, k3t = v3 * math.cos(t3), v3 * math.sin(t3), v3 * math.tan(p3) / wb
+            t4, v4, p4 = th + h * k3t, v + h * a_eff, phi + h * om_eff
+            k4x, k4y, k4t = v4 * math.cos(t4), v4 * math.sin(t4), v4 * math.tan(p4) / wb
+            x += h6 * (k1x + 2.0 * (k2x + k3x) + k4x)
+            y += h6 * (k1y + 2.0 * (k2y + k3y) + k4y)
+            th += h6 * (k1t + 2.0 * (k2t + k3t) + k4t)
+            v += h6 * (a_eff + 2.0 * (a_eff + a_eff) + a_eff)
+            phi += h6 * (om_eff + 2.0 * (om_eff + om_eff) + om_eff)
         if tv == t1:  # v reached its bound on this piece: land on it exactly
             v = math.copysign(vmax, a)
         if tp == t1:

@@ -9,24 +9,40 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from planners.datatypes import Configuration, Scenario, Trajectory, Tunnel
+from planners.datatypes import Scenario, Trajectory, Tunnel
+from planners.validation import check_choice, check_int, check_number
 from planners.vehicle import VehicleParams, preset
 
 from .dynamics import _integrate, integrate_control
+from .options import (
+    _check_options,
+    _config,
+    _difficulty,
+    _family,
+    _info_arrays,
+    _start_state,
+)
 from .scenarios import (
-    FAMILIES,
     GOAL_CLEARANCE,
     START_CLEARANCE,
     check_scenario,
     load_scenario,
     sample_scenario,
+)
+from .transition import (
+    DESIRED_GOAL,
+    OBS_DISTANCE_BOUND,
+    OBS_DISTANCE_SCALE,
+    RewardConfig,
+    SuccessCriteria,
+    observe,
+    reward_terms,
 )
 from .world import BACKENDS, LidarSpec, World
 
@@ -43,102 +59,7 @@ __all__ = [
     "OBS_DISTANCE_BOUND",
 ]
 
-OBS_DISTANCE_SCALE = 20.0  # m: goal offsets are observed divided by this
-OBS_DISTANCE_BOUND = 5.0  # ... and clipped to +-5 (100 m)
 _TWO_PI = 2.0 * math.pi
-
-
-# ============================================================================ configuration
-def _positive(owner: str, name: str, value, allow_zero: bool = False) -> float:
-    ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
-    if ok:
-        value = float(value)
-        ok = math.isfinite(value) and (value >= 0.0 if allow_zero else value > 0.0)
-    if not ok:
-        what = "a finite number >= 0" if allow_zero else "a finite positive number"
-        raise ValueError(f"{owner}.{name} must be {what}, got {value!r}")
-    return value
-
-
-@dataclass(frozen=True)
-class RewardConfig:
-    """Weights of the reward (see :func:`reward_terms`); all per step, dimensionless.
-
-    The largest per-step cost is ``position + heading + time`` (0.11 by default); with a
-    discount of 0.995 or less its discounted sum over any horizon stays below
-    ``collision`` (25), so ending an episode by crashing never pays.
-    """
-
-    position: float = 0.08  # weight of d / (d + distance_ref)
-    heading: float = 0.02  # weight of (1 - cos(heading error)) / 2
-    distance_ref: float = 5.0  # m: distance at which the position term is half its weight
-    time: float = 0.01  # cost of every step
-    success: float = 20.0  # bonus on the step that parks
-    collision: float = 25.0  # penalty on the step that collides
-
-    def __post_init__(self) -> None:
-        for name in ("position", "heading", "time", "success", "collision"):
-            object.__setattr__(
-                self, name, _positive("RewardConfig", name, getattr(self, name), True)
-            )
-        object.__setattr__(
-            self, "distance_ref", _positive("RewardConfig", "distance_ref", self.distance_ref)
-        )
-
-
-@dataclass(frozen=True)
-class SuccessCriteria:
-    """When the car is parked: P within ``position`` m of the goal's P, heading within
-    ``heading`` rad of the goal's, and ``|v| <= speed`` m/s, without a collision."""
-
-    position: float = 0.25
-    heading: float = 0.10
-    speed: float = 0.20
-
-    def __post_init__(self) -> None:
-        for name in ("position", "heading", "speed"):
-            object.__setattr__(self, name, _positive("SuccessCriteria", name, getattr(self, name)))
-        if self.heading >= math.pi:
-            raise ValueError(f"SuccessCriteria.heading must be below pi rad, got {self.heading!r}")
-
-    @property
-    def cos_heading(self) -> float:
-        return math.cos(self.heading)
-
-
-def reward_terms(
-    distance, cos_heading_error, speed, collision, reward: RewardConfig, success: SuccessCriteria
-):
-    """The one reward of both env variants, element-wise on floats or arrays.
-
-    ``distance`` (m) between the car's P and the goal's P, ``cos_heading_error`` the cosine of
-    the heading difference, ``speed`` = |v| (m/s), ``collision`` a bool. Returns
-    ``(reward, is_success)`` with::
-
-        is_success = distance <= tol_p and cos_heading_error >= cos(tol_h)
-                     and speed <= tol_v and not collision
-        reward = - w_p * distance / (distance + d_ref)            # dense pull to the goal pose
-                 - w_h * (1 - cos_heading_error) / 2
-                 - w_t                                            # time cost
-                 + R_success * is_success - R_collision * collision
-
-    The dense terms are bounded potentials of the goal pose (0 at the goal), so the reward is
-    a function of the current state and goal only, as hindsight relabelling requires.
-    """
-    ok = (
-        (distance <= success.position)
-        & (cos_heading_error >= success.cos_heading)
-        & (speed <= success.speed)
-        & (collision == 0)
-    )
-    value = (
-        -reward.position * distance / (distance + reward.distance_ref)
-        - reward.heading * 0.5 * (1.0 - cos_heading_error)
-        - reward.time
-        + reward.success * ok
-        - reward.collision * collision
-    )
-    return value, ok
 
 
 # ============================================================================ the env
@@ -245,6 +166,21 @@ class TunnelParkEnv(gym.Env):
     ``action_to_control`` and ``set_overlay(trajectory=..., tunnels=...)`` (drawn by
     ``render`` until the next reset).
 
+    ## Vector env
+
+    ``gym.make_vec("TunnelPark-v0", num_envs=N, family=..., difficulty=...)`` returns
+    :class:`tunnelpark_gym.vector.TunnelParkVectorEnv`, which steps all N cars in one call
+    (``TunnelParkGoal-v0``'s batch: :class:`tunnelpark_gym.vector.TunnelParkGoalVectorEnv`).
+    Sub-env i makes exactly the transitions of this env reset with seed ``seed + i``: the same
+    scenario draws, the same integrator, observation (:func:`tunnelpark_gym.transition.observe`)
+    and reward functions, an exact collision and lidar test (compiled with numba where the
+    ``[fast]`` extra is installed, else this env's own :class:`World`;
+    ``tunnelpark_gym.vector.KERNEL`` says which). ``family`` may be one per sub-env; autoreset
+    is ``SAME_STEP`` (the finished episode's last observation and info are in
+    ``info["final_obs"]`` / ``info["final_info"]``); ``scene_workers=k`` draws the
+    autoresets' scenes ahead in k processes, from the same per-sub-env generators.
+    :func:`tunnelpark_gym.vector.sb3.make_vec_env` adapts it to stable-baselines3.
+
     ## Version history
 
     * v0: first version.
@@ -266,28 +202,18 @@ class TunnelParkEnv(gym.Env):
         render_mode: str | None = None,
         render_size: tuple[int, int] = (480, 480),
     ):
-        if family not in FAMILIES:
-            raise ValueError(f"unknown scenario family {family!r}; choose one of {FAMILIES}")
-        self.family = family
+        self.family = _family(family)
         self.difficulty = _difficulty(difficulty)
         if isinstance(vehicle, str):
             vehicle = preset(vehicle)
         vehicle = _config("vehicle", vehicle, VehicleParams)
         self.vehicle = vehicle
-        self.dt = _positive("TunnelParkEnv", "dt", dt)
-        if (
-            isinstance(substeps, bool)
-            or not isinstance(substeps, (int, np.integer))
-            or substeps < 1
-        ):
-            raise ValueError(f"TunnelParkEnv.substeps must be an integer >= 1, got {substeps!r}")
-        self.substeps = int(substeps)
+        self.dt = check_number("TunnelParkEnv", "dt", dt, lo=0, lo_open=True)
+        self.substeps = check_int("TunnelParkEnv", "substeps", substeps, lo=1)
         self.lidar_spec = _config("lidar", lidar, LidarSpec)
         self.reward_config = _config("reward", reward, RewardConfig)
         self.success_criteria = _config("success", success, SuccessCriteria)
-        if backend not in BACKENDS:
-            raise ValueError(f"unknown world backend {backend!r}; choose one of {BACKENDS}")
-        self.backend = backend
+        self.backend = check_choice("TunnelParkEnv", "backend", backend, BACKENDS)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"unknown render_mode {render_mode!r}; choose one of {self.metadata['render_modes']}"
@@ -316,7 +242,6 @@ class TunnelParkEnv(gym.Env):
         self._om_max = vehicle.omega_max
         self._inv_vmax = 1.0 / vehicle.v_max
         self._inv_phimax = 1.0 / vehicle.phi_max
-        self._inv_dscale = 1.0 / OBS_DISTANCE_SCALE
         self._scenario: Scenario | None = None
         self._scenario_family = ""
         self._world: World | None = None
@@ -327,6 +252,7 @@ class TunnelParkEnv(gym.Env):
         self._steps = 0
         self._overlay: dict[str, Any] = {}
         self._renderer = None
+        self._goal_buf = np.zeros(4, dtype=np.float32)
 
     # ------------------------------------------------------------------ accessors
     @property
@@ -476,29 +402,12 @@ class TunnelParkEnv(gym.Env):
     def _observe_into(self, obs: np.ndarray) -> np.ndarray:
         """Fill ``obs[:6]`` (the lidar part is written by the world); return the car's pose in
         the goal frame as float32 [x / 20 m, y / 20 m, cos, sin] (the achieved goal)."""
+        gx, gy, _, gc, gs = self._goal
         x, y, th, v, phi = self._state
-        gx, gy, gth, gc, gs = self._goal
-        c, s = math.cos(th), math.sin(th)
-        dxw, dyw = gx - x, gy - y
-        k = self._inv_dscale
-        b = OBS_DISTANCE_BOUND
-        ac = c * gc + s * gs  # cos(theta - theta_goal)
-        as_ = s * gc - c * gs  # sin(theta - theta_goal)
-        ax = -(gc * dxw + gs * dyw) * k
-        ay = (gs * dxw - gc * dyw) * k
-        goals = np.empty(4, dtype=np.float32)
-        goals[0] = -b if ax < -b else (b if ax > b else ax)
-        goals[1] = -b if ay < -b else (b if ay > b else ay)
-        goals[2] = ac
-        goals[3] = as_
-        ox = (c * dxw + s * dyw) * k
-        oy = (c * dyw - s * dxw) * k
-        obs[0] = v * self._inv_vmax
-        obs[1] = phi * self._inv_phimax
-        obs[2] = -b if ox < -b else (b if ox > b else ox)
-        obs[3] = -b if oy < -b else (b if oy > b else oy)
-        obs[4] = ac
-        obs[5] = -as_
+        o = observe(x, y, th, v, phi, gx, gy, gc, gs, self._inv_vmax, self._inv_phimax)
+        obs[0], obs[1], obs[2], obs[3], obs[4], obs[5] = o[:6]
+        goals = self._goal_buf.copy()
+        goals[0], goals[1], goals[2], goals[3] = o[6:]
         return goals
 
     def _info(self, goals: np.ndarray, collision: bool) -> dict[str, Any]:
@@ -521,7 +430,7 @@ class TunnelParkEnv(gym.Env):
     def _reward_from(self, goals: np.ndarray, info: dict):
         """The step's reward from the float32 goal arrays, exactly as ``compute_reward``."""
         ax, ay, ac, as_ = goals.tolist()
-        dx, dy, dc, ds = _DESIRED
+        dx, dy, dc, ds = DESIRED_GOAL
         ex, ey = ax - dx, ay - dy
         distance = OBS_DISTANCE_SCALE * math.sqrt(ex * ex + ey * ey)
         cos_err = ac * dc + as_ * ds
@@ -602,9 +511,6 @@ class TunnelParkEnv(gym.Env):
         return state
 
 
-_DESIRED = (0.0, 0.0, 1.0, 0.0)  # the goal pose in its own frame
-
-
 class GoalEnvCompat(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Outermost wrapper of ``TunnelParkGoal-v0`` that exposes ``compute_reward``.
 
@@ -654,7 +560,7 @@ class TunnelParkGoalEnv(TunnelParkEnv):
         self.observation_space = spaces.Dict(
             {"observation": self._obs_space, "achieved_goal": goal_box, "desired_goal": goal_box}
         )
-        self._desired = np.array(_DESIRED, dtype=np.float32)
+        self._desired = np.array(DESIRED_GOAL, dtype=np.float32)
 
     def compute_reward(self, achieved_goal, desired_goal, info) -> np.ndarray | float:
         """The step reward for goal arrays (..., 4) and the steps' info, vectorised.
@@ -686,91 +592,3 @@ class TunnelParkGoalEnv(TunnelParkEnv):
     def step(self, action):
         obs, reward, terminated, truncated, info = super().step(action)
         return self._goal_obs_from_last(obs), reward, terminated, truncated, info
-
-
-# ============================================================================ option parsing
-def _config(name: str, value, cls):
-    """``value`` as a ``cls`` instance: None gives the defaults; a mapping gives ``cls(**value)``
-    (so that ``gym.make`` kwargs and saved env specs can stay JSON); unknown keys raise."""
-    if value is None:
-        return cls()
-    if isinstance(value, cls):
-        return value
-    if isinstance(value, Mapping):
-        fields = set(cls.__dataclass_fields__)
-        unknown = sorted(set(value) - fields)
-        if unknown:
-            raise ValueError(
-                f"{name}: unknown {cls.__name__} field(s) {unknown}; known: {sorted(fields)}"
-            )
-        return cls(**value)
-    raise ValueError(f"{name} must be a {cls.__name__} or a mapping of its fields, got {value!r}")
-
-
-_OPTION_KEYS = ("scenario", "family", "difficulty", "start")
-
-
-def _difficulty(d) -> float:
-    ok = isinstance(d, (int, float, np.integer, np.floating)) and not isinstance(d, bool)
-    if not ok or not (0.0 <= float(d) <= 1.0):
-        raise ValueError(f"difficulty must be a number in [0, 1], got {d!r}")
-    return float(d)
-
-
-def _check_options(options: Mapping[str, Any] | None) -> dict[str, Any]:
-    if options is None:
-        return {}
-    if not isinstance(options, Mapping):
-        raise ValueError(f"reset options must be a mapping, got {type(options).__name__}")
-    unknown = sorted(set(options) - set(_OPTION_KEYS))
-    if unknown:
-        raise ValueError(f"unknown reset option(s) {unknown}; known: {list(_OPTION_KEYS)}")
-    opts = dict(options)
-    if "family" in opts and opts["family"] not in FAMILIES:
-        raise ValueError(f"unknown scenario family {opts['family']!r}; choose one of {FAMILIES}")
-    if "difficulty" in opts:
-        opts["difficulty"] = _difficulty(opts["difficulty"])
-    if "scenario" in opts and ("family" in opts or "difficulty" in opts):
-        raise ValueError('reset options "scenario" and "family"/"difficulty" exclude each other')
-    return opts
-
-
-def _start_state(start) -> np.ndarray:
-    if isinstance(start, Configuration):
-        return start.state
-    try:
-        arr = np.array(start, dtype=float).reshape(-1)
-    except (TypeError, ValueError):
-        raise ValueError(
-            f'options["start"] must be a Configuration or numbers, got {start!r}'
-        ) from None
-    if arr.shape not in ((3,), (5,)) or not np.all(np.isfinite(arr)):
-        raise ValueError(
-            f'options["start"] must be finite [x, y, theta] or [x, y, theta, v, phi], got {start!r}'
-        )
-    return np.concatenate([arr, np.zeros(5 - len(arr))])
-
-
-def _info_arrays(info, batch: tuple[int, ...]):
-    """``(speed, collision)`` from one info dict or a batch of them."""
-    hint = (
-        'compute_reward needs info["speed"] and info["collision"] of each transition; with '
-        'stable-baselines3 HER pass replay_buffer_kwargs={"copy_info_dict": True}'
-    )
-    if isinstance(info, Mapping):
-        try:
-            speed, collision = float(info["speed"]), bool(info["collision"])
-        except KeyError:
-            raise ValueError(hint) from None
-        if batch == ():
-            return speed, collision
-        return np.full(batch, speed), np.full(batch, collision)
-    infos = list(np.asarray(info, dtype=object).reshape(-1)) if info is not None else []
-    if len(infos) != math.prod(batch):
-        raise ValueError(f"compute_reward got {len(infos)} info dicts for a batch of shape {batch}")
-    try:
-        speed = np.array([float(i["speed"]) for i in infos]).reshape(batch)
-        collision = np.array([bool(i["collision"]) for i in infos]).reshape(batch)
-    except (KeyError, TypeError):
-        raise ValueError(hint) from None
-    return speed, collision

@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from planners.geometry import car_corners
 from planners.datatypes import Scenario, Trajectory, Tunnel
+from planners.geometry import car_corners
 from planners.vehicle import VehicleParams
 
 __all__ = ["Renderer", "draw_scene"]

@@ -40,9 +40,9 @@ from types import MappingProxyType
 
 import numpy as np
 
-from planners.geometry import ObstacleMap
 from planners.cases import benchmark_dir, list_cases, load_case
 from planners.datatypes import Configuration, Scenario
+from planners.geometry import obstacle_map
 from planners.vehicle import VehicleParams
 
 __all__ = [
@@ -178,7 +178,7 @@ def public_cases(family: str) -> tuple[Path, ...]:
 
 def check_scenario(scenario: Scenario, vehicle: VehicleParams, margin: float = 0.0) -> None:
     """Raise ``ValueError`` if the start or goal footprint (grown by ``margin``) collides."""
-    omap = ObstacleMap(scenario)
+    omap = obstacle_map(scenario)
     poses = np.array([scenario.start.pose, scenario.goal.pose])
     hit = omap.collides(poses, vehicle, margin)
     for name, h in zip(("start", "goal"), hit, strict=True):
@@ -203,7 +203,7 @@ def _check_difficulty(d) -> float:
 
 def _valid(scen: Scenario, vehicle: VehicleParams) -> bool:
     """Start and goal footprints, grown by their clearances, miss everything (exact test)."""
-    omap = ObstacleMap(scen)
+    omap = obstacle_map(scen)
     frames = np.array([scen.start.pose, scen.goal.pose])
     extents = np.array([vehicle.body_box(START_CLEARANCE), vehicle.body_box(GOAL_CLEARANCE)])
     return not bool(omap.rects_collide(frames, extents).any())
@@ -469,7 +469,10 @@ def _cluttered(rng: np.random.Generator, d: float, veh: VehicleParams) -> Scenar
         radii = rng.uniform(3.0, 5.5, 64)  # extents of 5-10 m, as in the LIOM set
         centres = rng.uniform(-1.0, 1.0, (64, 2)) * (half - radii - gap)[:, None]
         for (cx, cy), r in zip(centres.tolist(), radii.tolist(), strict=True):
-            if all((cx - x) ** 2 + (cy - y) ** 2 >= (r + rr + gap) ** 2 for x, y, rr in circles):
+            for x, y, rr in circles:
+                if (cx - x) ** 2 + (cy - y) ** 2 < (r + rr + gap) ** 2:
+                    break
+            else:
                 circles.append((cx, cy, r))
                 if len(circles) == n_obs:
                     break
@@ -480,7 +483,7 @@ def _cluttered(rng: np.random.Generator, d: float, veh: VehicleParams) -> Scenar
     obstacles = [_convex_polygon(rng, cx, cy, r) for cx, cy, r in circles]
     region = (-half, -half, half, half)
     scen0 = Scenario(Configuration(0, 0, 0), Configuration(0, 0, 0), tuple(obstacles), region)
-    omap = ObstacleMap(scen0)
+    omap = obstacle_map(scen0)
     clearance = max(k["pose_clearance"].at(d), START_CLEARANCE, GOAL_CLEARANCE)
     lim = half - veh.half_diagonal - clearance
     cand = np.column_stack([rng.uniform(-lim, lim, (24, 2)), rng.uniform(-math.pi, math.pi, 24)])

@@ -59,7 +59,7 @@ import numpy as np
 from planners.datatypes import Scenario
 from planners.vehicle import VehicleParams
 
-__all__ = ["LidarSpec", "World", "BACKENDS", "convex_parts"]
+__all__ = ["LidarSpec", "World", "BACKENDS", "convex_parts", "oriented_edges"]
 
 BACKENDS = ("numpy", "pymunk")
 
@@ -234,21 +234,9 @@ class World:
         x0, y0, x1, y1 = scen.region
         self._region = (float(x0), float(y0), float(x1), float(y1))
         self._polys = list(scen.obstacles)
-        # obstacles counter-clockwise, the region's edge clockwise (its outside is the obstacle)
-        wall = np.array([[x0, y0], [x0, y1], [x1, y1], [x1, y0]], dtype=float)
-        rings = self._polys + [wall]
-        verts = np.concatenate(rings)
-        sizes = np.array([len(r) for r in rings])
-        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-        nxt = np.arange(len(verts)) + 1
-        nxt[starts + sizes - 1] = starts
-        owner = np.repeat(np.arange(len(rings)), sizes)
-        rel = verts - verts[starts][owner]  # relative to each ring's first vertex
-        cross = rel[:, 0] * rel[nxt, 1] - rel[:, 1] * rel[nxt, 0]
-        flip = (np.add.reduceat(cross, starts) < 0)[owner]
-        flip[owner == len(rings) - 1] = False  # the wall is already clockwise
-        p0 = np.where(flip[:, None], verts[nxt], verts)
-        p1 = np.where(flip[:, None], verts, verts[nxt])
+        p0, p1, owner = oriented_edges(scen)
+        verts = np.concatenate(self._polys) if self._polys else np.zeros((0, 2))
+        starts = np.flatnonzero(np.diff(owner, prepend=-1))[: len(self._polys)]
         e = p1 - p0
         n = len(p0)
         self.n_edges = n
@@ -256,9 +244,11 @@ class World:
         self.edge_p1 = p1
         self._edge_lo = np.minimum(p0, p1)
         self._edge_hi = np.maximum(p0, p1)
-        n_poly = len(self._polys)
-        self._poly_lo = np.minimum.reduceat(verts, starts, axis=0)[:n_poly]
-        self._poly_hi = np.maximum.reduceat(verts, starts, axis=0)[:n_poly]
+        if self._polys:
+            self._poly_lo = np.minimum.reduceat(verts, starts, axis=0)
+            self._poly_hi = np.maximum.reduceat(verts, starts, axis=0)
+        else:
+            self._poly_lo = self._poly_hi = np.zeros((0, 2))
         # Every per-edge quantity that a query needs is affine in the sensor position c:
         #   val = (p0 - c) x e                            (E,) < 0: c on the edge's free side
         #   val / (2 hl hw)                               (E,) for the separating-axis test
@@ -467,10 +457,10 @@ class World:
             return True
         hl, hw = self.half_length + m, self.half_width + m
         if hw + hl >= self._reach:  # beyond what the cells keep: ask the slow way
-            from planners.geometry import ObstacleMap
+            from planners.geometry import obstacle_map
 
             pose = np.array([[x, y, theta]])
-            return bool(ObstacleMap(self.scenario).collides(pose, self.vehicle, m)[0])
+            return bool(obstacle_map(self.scenario).collides(pose, self.vehicle, m)[0])
         if k == 0:  # no edge within reach of the centre, and the centre is free
             return False
         flat = np.dot(np.array([1.0, cx, cy]), lin)
@@ -570,6 +560,32 @@ class World:
 
     def __setstate__(self, state):
         self.__dict__.update(state)
+
+
+def oriented_edges(scenario: Scenario) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every obstacle edge and the region's edge as ``(p0 (E, 2), p1 (E, 2), owner (E,))``.
+
+    Obstacle polygons are oriented counter-clockwise and the region's edge clockwise, so that
+    every edge's outward normal (the right of p0 -> p1) points into free space; ``owner`` is
+    the obstacle's index, ``len(scenario.obstacles)`` for the four edges of the region.
+    """
+    x0, y0, x1, y1 = scenario.region
+    polys = list(scenario.obstacles)
+    wall = np.array([[x0, y0], [x0, y1], [x1, y1], [x1, y0]], dtype=float)
+    rings = polys + [wall]
+    verts = np.concatenate(rings)
+    sizes = np.array([len(r) for r in rings])
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    nxt = np.arange(len(verts)) + 1
+    nxt[starts + sizes - 1] = starts
+    owner = np.repeat(np.arange(len(rings)), sizes)
+    rel = verts - verts[starts][owner]  # relative to each ring's first vertex
+    cross = rel[:, 0] * rel[nxt, 1] - rel[:, 1] * rel[nxt, 0]
+    flip = (np.add.reduceat(cross, starts) < 0)[owner]
+    flip[owner == len(rings) - 1] = False  # the wall is already clockwise
+    p0 = np.where(flip[:, None], verts[nxt], verts)
+    p1 = np.where(flip[:, None], verts, verts[nxt])
+    return p0, p1, owner
 
 
 def _point_in_polygon(px: float, py: float, poly: np.ndarray) -> bool:

@@ -1,0 +1,238 @@
+"""The vector env's per-car work for N cars in one call: integrate, sense, observe.
+
+Two interchangeable implementations, chosen when this module is imported:
+
+* ``"numba"`` (when numba imports, the ``[fast]`` extra): one compiled loop over the cars runs
+  the single env's own integrator (:func:`tunnelpark_gym.dynamics._integrate`) and
+  observation (:func:`tunnelpark_gym.transition.observe`), compiled by numba from the same
+  Python functions, and an exact ray-versus-edge lidar and rectangle collision test on each
+  scene's edge arrays (below);
+* ``"numpy"`` (the fallback, chosen automatically where numba is missing or fails to
+  compile, or asked for with ``TUNNELPARK_KERNEL=numpy``): a Python loop over the cars with
+  exactly the single env's code, :class:`tunnelpark_gym.world.World` included.
+
+:data:`KERNEL` says which one is in use.
+
+The compiled collision and lidar test
+-------------------------------------
+Per car, every scene edge ``p0 -> p1`` (free space on its right, :func:`oriented_edges`) is
+brought into the body frame (origin at the body centre, x along the heading) as a and b. An
+edge faces the sensor when ``val = a x (b - a) < 0``. A ray of direction d hits a facing
+edge when ``a x d <= 0 <= b x d``, at distance ``val / (d x (b - a))``; each ray keeps its
+nearest hit. Collision, exactly as in :mod:`tunnelpark_gym.world`: with the centre in free
+space, the rectangle overlaps an obstacle if and only if an end point of a facing edge lies
+in it or a ray to one of its four corners hits an edge inside it; a centre outside the region
+or inside an obstacle (crossing-number test) collides by definition. The same test with the
+rectangle grown by a margin checks a scenario's start and goal (:func:`footprint_hits`).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+
+from ..dynamics import _integrate
+from ..transition import observe
+
+__all__ = ["KERNEL", "HAVE_NUMBA", "step_cars", "footprint_hits"]
+
+
+def _load_numba():
+    if os.environ.get("TUNNELPARK_KERNEL", "").lower() == "numpy":
+        return None
+    try:
+        import numba
+    except ImportError:
+        return None
+    return numba
+
+
+_numba = _load_numba()
+HAVE_NUMBA = _numba is not None
+
+
+def _sense_car(x, y, th, edges, n_edges, owner, region, geom, dirs, best):
+    """Collision flag of one car; ``best[k]`` gets range / (nearest hit distance) of ray k
+    (0 where nothing is hit). ``geom`` = [centre offset, half length, half width, reach,
+    range]; ``dirs`` (R + 4, 2) are body-frame ray directions, the last four at the corners."""
+    off, hl, hw, reach, rng = geom[0], geom[1], geom[2], geom[3], geom[4]
+    c = math.cos(th)
+    s = math.sin(th)
+    cx = x + off * c
+    cy = y + off * s
+    free = region[0] < cx < region[2] and region[1] < cy < region[3]
+    if free:  # crossing-number test of the centre against each obstacle (edges by owner)
+        cur = -1
+        inside = False
+        for j in range(n_edges):
+            o = owner[j]
+            if o != cur:
+                if inside:
+                    break
+                cur = o
+            if o < 0:
+                continue
+            ay, by = edges[j, 1], edges[j, 3]
+            if (ay > cy) != (by > cy):
+                ax, bx = edges[j, 0], edges[j, 2]
+                if cx < ax + (cy - ay) * (bx - ax) / (by - ay):
+                    inside = not inside
+        free = not inside
+    n_dirs = dirs.shape[0]
+    for k in range(n_dirs):
+        best[k] = 0.0
+    end_in_body = False
+    for j in range(n_edges):
+        dx0 = edges[j, 0] - cx
+        dy0 = edges[j, 1] - cy
+        dx1 = edges[j, 2] - cx
+        dy1 = edges[j, 3] - cy
+        if (dx0 > reach and dx1 > reach) or (dx0 < -reach and dx1 < -reach):
+            continue
+        if (dy0 > reach and dy1 > reach) or (dy0 < -reach and dy1 < -reach):
+            continue
+        a_x = c * dx0 + s * dy0
+        a_y = c * dy0 - s * dx0
+        b_x = c * dx1 + s * dy1
+        b_y = c * dy1 - s * dx1
+        ex = b_x - a_x
+        ey = b_y - a_y
+        val = a_x * ey - a_y * ex
+        if not val < 0.0:
+            continue
+        if (abs(a_x) <= hl and abs(a_y) <= hw) or (abs(b_x) <= hl and abs(b_y) <= hw):
+            end_in_body = True
+        inv = rng / val
+        for k in range(n_dirs):
+            ux = dirs[k, 0]
+            uy = dirs[k, 1]
+            q = (ux * ey - uy * ex) * inv
+            hit = (a_x * uy - a_y * ux <= 0.0) & (b_x * uy - b_y * ux >= 0.0)
+            q = q if hit else 0.0
+            best[k] = q if q > best[k] else best[k]
+    if not free or end_in_body:
+        return True
+    corner_hit = rng / math.sqrt(hl * hl + hw * hw)
+    for k in range(n_dirs - 4, n_dirs):
+        if best[k] >= corner_hit:
+            return True
+    return False
+
+
+def _step_cars_numba(
+    idx, advance, state, actions, params, edges, n_edges, owner, regions, goals_pose,
+    geom, dirs, inv_tmax, exit_n, obs, goals, collision,
+):  # fmt: skip
+    """For each car i in ``idx``: advance its state by one control period under
+    ``actions[i]`` (if ``advance``), then write its observation, achieved goal and collision
+    flag. ``params`` = [a_max, omega_max, dt, v_max, phi_max, wheelbase, substeps,
+    1 / v_max, 1 / phi_max]."""
+    n_rays = inv_tmax.shape[0]
+    best = np.empty(dirs.shape[0])
+    for m in range(idx.shape[0]):
+        i = idx[m]
+        x, y, th, v, phi = state[i, 0], state[i, 1], state[i, 2], state[i, 3], state[i, 4]
+        if advance:
+            x, y, th, v, phi = _integrate_jit(
+                x, y, th, v, phi, params[0] * actions[i, 0], params[1] * actions[i, 1],
+                params[2], params[3], params[4], params[5], int(params[6]),
+            )  # fmt: skip
+            state[i, 0], state[i, 1], state[i, 2], state[i, 3], state[i, 4] = x, y, th, v, phi
+        collision[i] = _sense_car_jit(
+            x, y, th, edges[i], n_edges[i], owner[i], regions[i], geom, dirs, best
+        )
+        for k in range(n_rays):
+            t = best[k] if best[k] > inv_tmax[k] else inv_tmax[k]
+            value = np.float32(1.0 / t - exit_n[k])
+            obs[i, 6 + k] = value if value > 0.0 else np.float32(0.0)
+        g = goals_pose[i]
+        o = _observe_jit(x, y, th, v, phi, g[0], g[1], g[2], g[3], params[7], params[8])
+        obs[i, 0], obs[i, 1], obs[i, 2], obs[i, 3], obs[i, 4], obs[i, 5] = o[:6]
+        goals[i, 0], goals[i, 1], goals[i, 2], goals[i, 3] = o[6:]
+
+
+def _footprint_hits_numba(poses, margins, edges, n_edges, owner, region, geom):
+    """Does the car rectangle at each pose (m, 3), grown by ``margins[m]``, hit anything?"""
+    out = np.zeros(poses.shape[0], dtype=np.bool_)
+    dirs = np.empty((4, 2))
+    best = np.empty(4)
+    g = geom.copy()
+    for m in range(poses.shape[0]):
+        hl = geom[1] + margins[m]
+        hw = geom[2] + margins[m]
+        r = math.sqrt(hl * hl + hw * hw)
+        for k, (sx, sy) in enumerate(((1.0, 1.0), (1.0, -1.0), (-1.0, -1.0), (-1.0, 1.0))):
+            dirs[k, 0] = sx * hl / r
+            dirs[k, 1] = sy * hw / r
+        g[1] = hl
+        g[2] = hw
+        g[3] = r + 1e-6
+        out[m] = _sense_car_jit(
+            poses[m, 0], poses[m, 1], poses[m, 2], edges, n_edges, owner, region, g, dirs, best
+        )
+    return out
+
+
+if HAVE_NUMBA:
+    try:
+        _integrate_jit = _numba.njit(cache=True)(_integrate)
+        _observe_jit = _numba.njit(cache=True)(observe)
+        _sense_car_jit = _numba.njit(cache=True)(_sense_car)
+        _step_cars_jit = _numba.njit(cache=True)(_step_cars_numba)
+        _footprint_jit = _numba.njit(cache=True)(_footprint_hits_numba)
+        _probe = np.zeros((1, 4))
+        _footprint_jit(
+            np.zeros((1, 3)),
+            np.zeros(1),
+            _probe,
+            0,
+            np.zeros(1, np.int64),
+            np.array([-1.0, -1.0, 1.0, 1.0]),
+            np.array([0.0, 0.1, 0.1, 1.0, 1.0]),
+        )  # fmt: skip  (compiles now: a failure falls back to numpy below)
+    except Exception as exc:  # noqa: BLE001  (no C toolchain, an unsupported numpy, ...)
+        import warnings
+
+        warnings.warn(f"numba kernels failed to compile ({exc}); using numpy", stacklevel=1)
+        HAVE_NUMBA = False
+
+KERNEL = "numba" if HAVE_NUMBA else "numpy"
+
+
+def step_cars(batch, idx: np.ndarray, advance: bool) -> None:
+    """Advance (if ``advance``) and observe the cars ``idx`` of a
+    :class:`~tunnelpark_gym.vector.env.TunnelParkVectorEnv`'s batch, in place."""
+    if batch.kernel == "numba":
+        _step_cars_jit(
+            idx, advance, batch.state, batch.actions, batch.params, batch.edges,
+            batch.n_edges, batch.owner, batch.regions, batch.goals_pose, batch.geom,
+            batch.dirs, batch.inv_tmax, batch.exit_n, batch.obs, batch.goals, batch.collision,
+        )  # fmt: skip
+        return
+    p = batch.params
+    a_max, om_max, dt, vmax, pmax, wb, sub = p[0], p[1], p[2], p[3], p[4], p[5], int(p[6])
+    inv_v, inv_p = p[7], p[8]
+    state, obs, goals = batch.state, batch.obs, batch.goals
+    for i in idx.tolist():
+        x, y, th, v, phi = state[i].tolist()
+        if advance:
+            u0, u1 = batch.actions[i].tolist()
+            x, y, th, v, phi = _integrate(
+                x, y, th, v, phi, a_max * u0, om_max * u1, dt, vmax, pmax, wb, sub
+            )
+            state[i] = (x, y, th, v, phi)
+        batch.collision[i] = batch.worlds[i].sense_normalised(x, y, th, obs[i, 6:])
+        gx, gy, gc, gs = batch.goals_pose[i].tolist()
+        o = observe(x, y, th, v, phi, gx, gy, gc, gs, inv_v, inv_p)
+        obs[i, :6] = o[:6]
+        goals[i] = o[6:]
+
+
+def footprint_hits(edges, n_edges, owner, region, geom, poses, margins) -> np.ndarray:
+    """Compiled footprint test of poses (m, 3) grown by ``margins`` (m,); numba only."""
+    return _footprint_jit(
+        np.ascontiguousarray(poses, dtype=float), np.asarray(margins, dtype=float),
+        edges, int(n_edges), owner, region, geom,
+    )  # fmt: skip
