@@ -25,7 +25,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .workers import TaskError, run_tasks
+from tunnelpark_gym.learning.workers import TaskError, run_tasks
 
 __all__ = ["main", "push_episode"]
 

@@ -26,6 +26,14 @@ per-solve OCP medians/maxima, the ratio on the cases with >= 10 obstacles and th
 (over verified full-OCP solutions separately). ``--figures K`` writes the paper-style Figs.
 8-13 (:mod:`planners.figures`) for K cases into ``OUTDIR/figures``.
 
+``--transforms K --transform-seed S`` plans every case as given and in K seeded rigid
+transforms (any rotation, every second copy mirrored, a shift of up to 1 km, headings off by
+whole turns; written to ``OUTDIR/transformed/<folder>/<case>~t<j>.csv``); the summary then
+compares the success sets and gives the ratio of the copies' median time to the originals'.
+``--cold`` plans each case in its own ``python -m planners plan --json`` process, as a user
+runs it (``t_process``: the wall time of the whole process). ``--clearance M`` plans with
+``PlannerConfig.clearance = M``. The summary breaks the time down by stage.
+
 Columns: the common ones (folder, case, status, success, failed_stage, tf, the stage's times)
 and the stage's own metrics in ``STAGE_COLUMNS`` — add an entry there (and its times in
 ``STAGE_TIMES``) for a new stage.
@@ -42,6 +50,13 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+from planners.benchmark_modes import (
+    TRANSFORM_SEP,
+    invariance_section,
+    run_case_cold,
+    stage_section,
+    transformed_cases,
+)
 from planners.benchmarking import (
     COMPARES,
     FORMS,
@@ -116,6 +131,24 @@ def build_parser() -> argparse.ArgumentParser:
         default=3,
         help="paper-style figures for this many cases into OUTDIR/figures (full stage; 0: none)",
     )
+    ap.add_argument(
+        "--clearance",
+        type=float,
+        default=0.0,
+        help="clearance (m) every plan must keep from the obstacles (default 0)",
+    )
+    ap.add_argument(
+        "--transforms",
+        type=int,
+        default=0,
+        help="also plan K rigidly transformed copies of every case (frame invariance)",
+    )
+    ap.add_argument("--transform-seed", type=int, default=0, help="seed of the transformed copies")
+    ap.add_argument(
+        "--cold",
+        action="store_true",
+        help="plan each case in a fresh `python -m planners plan` process (as a user does)",
+    )
     return ap
 
 
@@ -135,6 +168,12 @@ def main(argv=None) -> int:
     if args.figures < 0:
         print(f"error: --figures must be >= 0, got {args.figures}", file=sys.stderr)
         return 2
+    if args.transforms < 0:
+        print(f"error: --transforms must be >= 0, got {args.transforms}", file=sys.stderr)
+        return 2
+    if args.cold and args.compare:
+        print("error: --cold does not take --compare", file=sys.stderr)
+        return 2
     try:
         settings = BenchSettings(
             stage=args.stage,
@@ -143,6 +182,7 @@ def main(argv=None) -> int:
             form=args.form,
             compare=args.compare,
             full_time_limit=args.full_time_limit,
+            clearance=args.clearance,
         )
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -163,12 +203,24 @@ def main(argv=None) -> int:
             return 2
         shutil.rmtree(args.out)
     args.out.mkdir(parents=True)
+    if args.transforms:
+        jobs = [
+            (f, folder)
+            for f, folder, _ in transformed_cases(
+                jobs, args.transforms, args.transform_seed, args.out / "transformed"
+            )
+        ]
 
     from tqdm import tqdm
 
     load_start = _load_text()
     rows: list[CaseRow] = []
-    if args.workers == 1:
+    if args.cold:
+        warm = math.nan
+        t0 = time.perf_counter()
+        for f, folder in tqdm(jobs, desc="cases (one process each)", unit="case"):
+            rows.append(run_case_cold(f, folder, settings))
+    elif args.workers == 1:
         warm = warm_up(settings, args.compile)
         t0 = time.perf_counter()
         for f, folder in tqdm(jobs, desc="cases", unit="case"):
@@ -184,18 +236,24 @@ def main(argv=None) -> int:
                 rows.append(fut.result())
     wall = time.perf_counter() - t0
 
-    write_csv(rows, settings, args.out / "results.csv")
+    write_csv(rows, settings, args.out / "results.csv", ("t_process",) if args.cold else ())
     text = summarise(rows, settings)
+    text += "\n".join(stage_section(rows, settings, cold=args.cold)) + "\n"
+    if args.transforms:
+        text += "\n".join(invariance_section(rows)) + "\n"
     text += (
-        f"\nWall time {wall:.1f} s with {args.workers} worker(s) on {os.cpu_count()} CPUs"
+        f"\nWall time {wall:.1f} s with "
+        + ("one process per case" if args.cold else f"{args.workers} worker(s)")
+        + f" on {os.cpu_count()} CPUs"
         + (f" (+ {warm:.1f} s warm-up and solver builds)" if math.isfinite(warm) else "")
         + f"; load average (1, 5, 15 min) {load_start} at the start, {_load_text()} at the end.\n"
     )
     (args.out / "summary.md").write_text(text, encoding="utf-8")
     vehicle = preset(args.preset)
-    for folder, rs in group_by_folder(rows).items():
+    originals = [r for r in rows if TRANSFORM_SEP not in r.case]
+    for folder, rs in group_by_folder(originals).items():
         draw_sheet(rs, vehicle, args.out / f"sheet_{folder}.png", cols=5 if len(rs) <= 30 else 10)
-    figs = write_figures(rows, settings, args.out / "figures", args.figures)
+    figs = write_figures(originals, settings, args.out / "figures", args.figures)
     print(text)
     if figs:
         print(f"{len(figs)} figures in {args.out / 'figures'}")

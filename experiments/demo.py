@@ -12,7 +12,7 @@ footprints along the trajectory) and ``DIR/case1.csv`` (the trajectory) and prin
 summary of the plan; then runs the expert and each of ``--policy`` (the shipped ``bc`` and
 ``dagger`` checkpoints by default; a missing one is skipped with a note) on ``--episodes``
 seeded episodes of each ``--family`` and prints the evaluation table
-(:mod:`experiments.evaluate`), also written to ``DIR/episodes.md`` with ``DIR/rates.png`` and
+(:mod:`tunnelpark_gym.learning.evaluation`), also written to ``DIR/episodes.md`` with ``DIR/rates.png`` and
 ``DIR/trajectories_<family>.png``.
 """
 
@@ -104,8 +104,14 @@ def main(argv=None) -> int:
 
 
 def _episodes(args) -> int:
-    from .evaluate import EVAL_FAMILIES, evaluate, markdown_table, summary_rows, write_outputs
-    from .policies import PolicyUnavailable, load_policy
+    from tunnelpark_gym.learning.evaluation import (
+        EVAL_FAMILIES,
+        evaluate,
+        markdown_table,
+        summary_rows,
+        write_outputs,
+    )
+    from tunnelpark_gym.learning.policy import PolicyUnavailable, load_policy
 
     for fam in args.family:
         if fam not in EVAL_FAMILIES:

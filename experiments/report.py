@@ -6,9 +6,9 @@
         [--workers K] [--overwrite] [--no-progress]
 
 Every policy meets the same scenarios: episode i of every family resets the env with seed
-S + i (``experiments.evaluate``, whose functions run and summarise the episodes: there is no
+S + i (:mod:`tunnelpark_gym.learning.evaluation` runs and summarises the episodes: there is no
 second evaluation loop here). Held out: the seeds must lie below
-``experiments.learning.DATA_SEED_BASE`` (10**6), where no dataset of ``train_dagger`` or the
+``tunnelpark_gym.learning.data.DATA_SEED_BASE`` (10**6), where no dataset of ``train_dagger`` or the
 documented ``generate_demos`` commands draws its scenarios, and the data seeds recorded in each
 learned policy's JSON are checked against them (an overlap stops the report).
 
@@ -35,7 +35,15 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from .learning import DATA_SEED_BASE
+from tunnelpark_gym.learning.data import DATA_SEED_BASE
+from tunnelpark_gym.learning.evaluation import (
+    EVAL_FAMILIES,
+    evaluate,
+    markdown_table,
+    summary_rows,
+    write_outputs,
+)
+from tunnelpark_gym.learning.policy import load_policy
 
 __all__ = ["RowSpec", "resolve_rows", "check_held_out", "success_table", "plot_success", "main"]
 
@@ -43,7 +51,7 @@ DEFAULT_FAMILIES = ("perpendicular", "parallel", "angled", "cluttered")
 
 
 class RowSpec:
-    """One row of the report: a label, the ``experiments.policies`` spec (name or path) and
+    """One row of the report: a label, the :func:`~tunnelpark_gym.learning.policy.load_policy` spec (name or path) and
     what is known of how it was made (its JSON, the RL step budget)."""
 
     def __init__(self, label: str, spec: str, meta: dict[str, Any] | None = None):
@@ -293,9 +301,6 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     import shutil
-
-    from .evaluate import EVAL_FAMILIES, evaluate, markdown_table, summary_rows, write_outputs
-    from .policies import load_policy
 
     command = "python -m experiments.report " + shlex.join(
         list(sys.argv[1:] if argv is None else argv)

@@ -3,7 +3,7 @@
     python -m experiments.train_bc --dataset DIR [DIR ...] --out MODEL [--epochs 60] [--seed 0]
         [--batch-size 256] [--lr 1e-3] [--val-fraction 0.1] [--loss nll|mse]
         [--net-arch 256 256] [--activation relu|tanh] [--log-std-init -1] [--weight-decay 0]
-        [--no-mirror] [--threads N] [--all-episodes] [--overwrite]
+        [--no-mirror] [--threads N] [--all-episodes] [--overwrite] [--config FILE]
 
 ``--dataset``: Minari datasets of ``TunnelPark-v0`` (``experiments.generate_demos``; the
 dataset's folder or its ``data/`` folder) and/or ``.npz`` files of labelled states written by
@@ -17,7 +17,9 @@ Writes ``MODEL.zip`` (a vanilla ``stable_baselines3.PPO``: ``PPO.load(MODEL)`` g
 ``experiments.train_rl --init MODEL`` fine-tunes it, ``experiments.evaluate --policy MODEL``
 runs it; the observation standardisation is folded into its first layers), ``MODEL.json``
 (the command, seeds, data summary, per-epoch losses, wall time) and ``MODEL_curves.png``
-(training and validation loss per epoch).
+(training and validation loss per epoch) and ``MODEL_settings.toml`` (the resolved settings;
+``--config FILE`` reads such a TOML file, flags override it). The work is
+:mod:`tunnelpark_gym.learning.bc`'s.
 """
 
 from __future__ import annotations
@@ -28,95 +30,18 @@ import sys
 import time
 from pathlib import Path
 
-import gymnasium as gym
-import numpy as np
-
-from .learning import (
-    BCConfig,
-    Demonstrations,
-    ObsNormalizer,
-    PolicySpec,
-    action_mse,
+from tunnelpark_gym.learning.bc import BCConfig, action_mse, fit, observation_space_for, plot_curves
+from tunnelpark_gym.learning.config import (
+    add_config_argument,
     add_fit_arguments,
-    attach_normalizer,
-    export_ppo,
     fit_settings,
-    load_minari,
-    make_ppo,
-    plot_curves,
-    seed_everything,
-    train_bc,
-    with_mirror,
+    parse_args,
+    write_settings,
 )
+from tunnelpark_gym.learning.data import load_datasets
+from tunnelpark_gym.learning.model import export_ppo
 
-
-def load_datasets(paths, success_only: bool = True) -> tuple[Demonstrations, list[dict]]:
-    """All ``paths`` (Minari folders or ``.npz`` files) joined, with one summary per path."""
-    demos: Demonstrations | None = None
-    summaries = []
-    for p in paths:
-        path = Path(p)
-        if path.suffix == ".npz":
-            if not path.is_file():
-                raise FileNotFoundError(f"dataset {str(path)!r} does not exist")
-            d = Demonstrations.load(path)
-            summary = {"path": str(path), "kind": "npz", "kept": d.n_episodes, "steps": len(d)}
-        else:
-            d, summary = load_minari(path, success_only=success_only)
-            summary = {"path": str(path), "kind": "minari", **summary}
-        summaries.append(summary)
-        demos = d if demos is None else demos.concat(d)
-    if demos is None:
-        raise ValueError("no dataset given")
-    return demos, summaries
-
-
-def observation_space_for(demos: Demonstrations, env_spec_json: str | None) -> gym.Space:
-    """The env's observation space (from the dataset's env spec when it has one)."""
-    if env_spec_json:
-        from gymnasium.envs.registration import EnvSpec
-
-        spec = EnvSpec.from_json(env_spec_json)
-        env = gym.make(spec)
-        try:
-            space = env.observation_space
-        finally:
-            env.close()
-        if space.shape != (demos.observations.shape[1],):
-            raise ValueError(
-                f"the dataset's env has observations of shape {space.shape}, its arrays "
-                f"{demos.observations.shape[1:]}"
-            )
-        return space
-    env = gym.make("tunnelpark_gym:TunnelPark-v0")
-    space = env.observation_space
-    env.close()
-    if space.shape != (demos.observations.shape[1],):
-        raise ValueError(
-            f"observations of width {demos.observations.shape[1]} do not match TunnelPark-v0's "
-            f"default {space.shape}; give a Minari dataset that records its env spec"
-        )
-    return space
-
-
-def fit(
-    demos: Demonstrations,
-    observation_space: gym.Space,
-    spec: PolicySpec,
-    config: BCConfig,
-    progress: bool = True,
-):
-    """Split by episode, fit a normaliser on the training split, train. Returns
-    ``(model, normalizer, history, train, val)``."""
-    rng = seed_everything(config.seed)
-    train, val = demos.split(config.val_fraction, rng)
-    normalizer = ObsNormalizer.fit((with_mirror(train) if config.mirror else train).observations)
-    model = make_ppo(
-        observation_space, gym.spaces.Box(-1.0, 1.0, (2,), np.float32), spec, config.seed
-    )
-    attach_normalizer(model.policy, normalizer)
-    history = train_bc(model.policy, normalizer, train, val, config, progress=progress)
-    return model, normalizer, history, train, val
+__all__ = ["build_parser", "main", "fit", "load_datasets", "observation_space_for"]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -138,11 +63,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--overwrite", action="store_true", help="replace an existing model")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_config_argument(p)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    try:
+        args = parse_args(parser, argv)
+    except ValueError as exc:
+        raise SystemExit(f"train_bc: {exc}") from None
     import torch
 
     try:
@@ -169,10 +99,10 @@ def main(argv: list[str] | None = None) -> int:
     t1 = time.perf_counter()
     model, normalizer, hist, train, val = fit(demos, space, spec, config, not args.no_progress)
     t_train = time.perf_counter() - t1
+    command = "python -m experiments.train_bc " + shlex.join(sys.argv[1:] if argv is None else argv)
     meta = {
         "kind": "bc",
-        "command": "python -m experiments.train_bc "
-        + shlex.join(sys.argv[1:] if argv is None else argv),
+        "command": command,
         "seed": config.seed,
         "bc_config": {k: getattr(config, k) for k in config.__dataclass_fields__},
         "policy_spec": {k: getattr(spec, k) for k in spec.__dataclass_fields__},
@@ -193,6 +123,7 @@ def main(argv: list[str] | None = None) -> int:
     path = export_ppo(model, normalizer, out, meta)
     curves = path.with_name(path.stem + "_curves.png")
     plot_curves(hist, curves, f"BC on {train.n_episodes} episodes", config.loss)
+    write_settings(path.with_name(path.stem + "_settings.toml"), parser, args, note=command)
     print(
         f"BC: {train.n_episodes} train / {val.n_episodes} validation episodes "
         f"({len(train)} / {len(val)} states); best epoch {hist.best_epoch + 1}/{config.epochs}; "

@@ -1,513 +1,55 @@
-"""DAgger with the planner expert: roll the learner out, label every visited state, retrain.
+"""DAgger with the planner expert: roll the learner out, label every visited state, retrain
+(the command line of :func:`tunnelpark_gym.learning.dagger.run_dagger`, whose docstring says
+what each round does and writes).
 
     python -m experiments.train_dagger --family F [F ...] --rounds R --episodes-per-round N
         --seed S --out DIR [--init-dataset DIR ... [--init-model MODEL]] [--init-episodes M]
         [--noise SIGMA]
         [--beta0 B --beta-decay D] [--epochs E --epochs-per-round E2] [--from-scratch]
-        [--workers K] [--max-episode-steps 300] [--label-budget 60] [--difficulty 0.5]
-        [--eval-episodes N] [--labels expert|follow] [--plan-margins M [M ...]]
-        [--overwrite] [BC and network options of train_bc]
+        [--workers K] [--ray ADDRESS] [--max-episode-steps 300] [--label-budget 60]
+        [--difficulty 0.5] [--eval-episodes N] [--labels expert|follow|replan|restart]
+        [--plan-margins M [M ...]] [--speed-cap V] [--coarse-margins]
+        [--overwrite] [--config FILE] [BC and network options of train_bc]
 
-Round 0 trains on the initial data: the ``--init-dataset`` Minari datasets / ``.npz`` files,
-or else ``--init-episodes`` expert episodes per family driven by the expert with Gaussian
-noise ``--noise`` on the executed action (DART; the labels are the expert's clean actions).
-``--init-model MODEL`` (a ``train_bc`` model trained on the ``--init-dataset`` data) skips
-that first fit: round 0 is MODEL (its standardisation taken out of its first layers again,
-:func:`experiments.learning.load_for_training`; its ``val_mse`` is measured on DAgger's own
-validation split, which may hold episodes MODEL was trained on).
-Round r = 1..R rolls out round r-1's policy on ``--episodes-per-round`` fresh scenarios PER
-FAMILY, executing the expert's action with probability ``beta_r = beta0 * beta_decay**(r-1)``
-at each step and the learner's otherwise; EVERY visited state is labelled with the expert's
-action from that state (:class:`tunnelpark_gym.expert.PlannerExpert` follows the env from any
-state, re-solving its plan when the car is off it: the expensive part, spread over
-``--workers`` processes). The labelled states are aggregated with all earlier ones and the
-policy is retrained (warm-started from the previous round unless ``--from-scratch``).
-Episodes whose expert's first plan failed teach nothing and are counted.
-
-The learner's success in its own rollouts (``beta = 0``) is the success rate of the previous
-round's policy on fresh scenarios; ``--eval-episodes`` adds an evaluation of every round's
-policy on a fixed set of validation scenarios (never used for data) through
-``experiments.evaluate``'s functions.
-
-Writes to DIR: ``round_XX.zip`` (each round's policy, a vanilla SB3 PPO), ``final.zip`` (the
-last round's), ``data.npz`` (the aggregated labelled states), ``rounds.csv`` and
-``dagger.json`` (per-round figures, the command, seeds), ``success_per_round.png``,
-``round_XX_curves.png`` (the loss curves of each retraining).
+``--config FILE``: settings from a TOML file (flags override it;
+``experiments/configs/train_dagger.toml`` is the shipped DAgger's last run); the resolved
+settings go to ``DIR/settings.toml``. Ctrl-C or SIGTERM stops the run between or within
+rounds; every finished round stays in DIR (its checkpoint, ``data.npz``, ``rounds.csv``), one
+line says which and how to go on from it, and the exit code is 130 / 143.
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
 import functools
-import json
-import math
 import shlex
 import shutil
 import sys
 import time
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
-import gymnasium as gym
-import numpy as np
-
-from tunnelpark_gym.features import GoalZoom
-
-from .learning import (
-    ENV_ID,
-    LABELLERS,
-    BCConfig,
-    BCHistory,
-    Collector,
-    Demonstrations,
-    EpisodeRecord,
-    ObsNormalizer,
-    PolicySpec,
-    RolloutSettings,
-    action_mse,
+from tunnelpark_gym.learning.config import (
+    add_config_argument,
     add_expert_arguments,
     add_fit_arguments,
-    attach_normalizer,
-    data_seeds,
-    export_ppo,
     fit_settings,
-    load_for_training,
-    make_ppo,
-    plot_curves,
-    records_to_demos,
-    seed_everything,
-    train_bc,
-    widen_for_goal_zoom,
-    with_mirror,
+    parse_args,
+    write_settings,
 )
+from tunnelpark_gym.learning.dagger import (
+    LABELLER_NAMES,
+    DaggerConfig,
+    DaggerInterrupted,
+    RoundStats,
+    run_dagger,
+)
+from tunnelpark_gym.learning.data import load_datasets
+from tunnelpark_gym.learning.rollout import Collector
+from tunnelpark_gym.learning.workers import interruptible
+
+__all__ = ["DaggerConfig", "RoundStats", "run_dagger", "build_parser", "main"]
 
 
-@dataclass(frozen=True)
-class DaggerConfig:
-    """A DAgger run (see the module doc). ``families``: scenario families, ``rounds`` >= 0
-    (0: behaviour cloning on the initial data only), ``episodes_per_round`` per family,
-    ``init_episodes`` expert episodes per family when no initial dataset is given, ``noise``
-    (normalised action units) on the expert's executed actions in those, ``beta0`` and
-    ``beta_decay`` the expert-mixture schedule, ``epochs`` of the first training and
-    ``epochs_per_round`` of each retraining, ``max_episode_steps`` the step limit of the
-    collection rollouts (the expert parks within 180 steps; a learner still driving after 300
-    is lost, and labelling its wandering is the costliest part), ``label_budget`` (s of expert
-    time after which a rollout is cut, its states kept), ``from_scratch`` to retrain a fresh network (with
-    a re-fitted observation normaliser) every round, ``eval_episodes`` validation episodes per
-    family for each round's policy. Every visited state of rounds >= 1 is kept, also in
-    rollouts that ended in a collision; round 0 keeps the successful expert episodes (all of
-    them with ``noise > 0``: the labels stay the expert's). ``labels`` (:data:`experiments.
-    learning.LABELLERS`): ``"expert"`` labels with the expert's own actions (tracking by the
-    clock, re-solves off the plan), ``"follow"`` with its tracking law at the plan point
-    nearest the car (:mod:`tunnelpark_gym.labeller`: the same label for the same state in any
-    episode), ``"replan"`` the same law on a plan made afresh from the car's state every
-    :data:`experiments.learning.REPLAN_EVERY` labels (a state-only expert; ~20x the labelling
-    time), ``"restart"`` the follow law on a plan made afresh where the car leaves the tube
-    or stands where its plan moves (:attr:`tunnelpark_gym.labeller.LabellerConfig.restart`:
-    off the plan the label is what the expert would do from there); ``plan_margins``: the
-    labelling expert's first-plan clearances
-    (:attr:`tunnelpark_gym.expert.ExpertConfig.plan_margins`; use the demonstrations' own),
-    ``speed_cap`` its plans' speed limit (:attr:`~tunnelpark_gym.expert.ExpertConfig.speed_cap`,
-    m/s, 0: the car's v_max; use the demonstrations' own), ``coarse_margins`` whether its search
-    grows the car by the plan margin too (:attr:`~tunnelpark_gym.expert.ExpertConfig.
-    coarse_margins`; use the demonstrations' own)."""
-
-    families: tuple[str, ...] = ("parallel", "perpendicular")
-    rounds: int = 6
-    episodes_per_round: int = 100
-    seed: int = 0
-    init_episodes: int = 200
-    noise: float = 0.0
-    beta0: float = 0.5
-    beta_decay: float = 0.5
-    epochs: int = 60
-    epochs_per_round: int = 30
-    from_scratch: bool = False
-    difficulty: float = 0.5
-    bc: BCConfig = field(default_factory=BCConfig)
-    policy: PolicySpec = field(default_factory=PolicySpec)
-    eval_episodes: int = 0
-    max_episode_steps: int = 300
-    label_budget: float = 60.0
-    labels: str = "expert"
-    plan_margins: tuple[float, ...] = (0.0,)
-    speed_cap: float = 0.0
-    coarse_margins: bool = False
-
-    def __post_init__(self) -> None:
-        from tunnelpark_gym.scenarios import FAMILIES
-
-        own = "DaggerConfig"
-        fams = tuple(self.families)
-        if not fams:
-            raise ValueError(f"{own}.families must name at least one family")
-        for f in fams:
-            if f not in FAMILIES or f == "mixed":
-                raise ValueError(
-                    f"{own}.families: unknown family {f!r}; choose from {FAMILIES[:-1]}"
-                )
-        if len(set(fams)) != len(fams):
-            raise ValueError(f"{own}.families has duplicates: {fams}")
-        if len(fams) > 10:
-            raise ValueError(f"{own}.families: at most 10, got {len(fams)}")
-        object.__setattr__(self, "families", fams)
-        for name, lo, hi in (
-            ("rounds", 0, 99),
-            ("episodes_per_round", 1, 1000),
-            ("seed", 0, 10**6),
-            ("init_episodes", 0, 1000),
-            ("epochs", 1, 10**5),
-            ("epochs_per_round", 1, 10**5),
-            ("eval_episodes", 0, 1000),
-            ("max_episode_steps", 1, 10**5),
-        ):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not lo <= v <= hi:
-                raise ValueError(f"{own}.{name} must be an integer in [{lo}, {hi}], got {v!r}")
-        for name, lo, hi in (
-            ("noise", 0.0, 2.0),
-            ("beta0", 0.0, 1.0),
-            ("beta_decay", 0.0, 1.0),
-            ("difficulty", 0.0, 1.0),
-            ("label_budget", 1.0, 1e6),
-        ):
-            v = getattr(self, name)
-            ok = isinstance(v, (int, float)) and not isinstance(v, bool)
-            if not ok or not math.isfinite(v) or not lo <= v <= hi:
-                raise ValueError(f"{own}.{name} must be a number in [{lo}, {hi}], got {v!r}")
-        if self.labels not in LABELLERS:
-            raise ValueError(
-                f"{own}.labels must be one of {sorted(LABELLERS)}, got {self.labels!r}"
-            )
-        from tunnelpark_gym.expert import ExpertConfig
-
-        try:  # the expert's own checks (margins: a non-empty sequence of finite numbers >= 0)
-            checked = ExpertConfig(**self.expert_fields())
-            margins = checked.plan_margins
-        except ValueError as exc:
-            raise ValueError(f"{own}: {exc}") from None
-        if max(margins) > 1.0:
-            raise ValueError(
-                f"{own}.plan_margins must be numbers in [0, 1] (m), got {self.plan_margins!r}"
-            )
-        object.__setattr__(self, "plan_margins", margins)
-        object.__setattr__(self, "speed_cap", checked.speed_cap)
-        if not isinstance(self.bc, BCConfig):
-            raise ValueError(f"{own}.bc must be a BCConfig, got {self.bc!r}")
-        if not isinstance(self.policy, PolicySpec):
-            raise ValueError(f"{own}.policy must be a PolicySpec, got {self.policy!r}")
-
-    def expert_fields(self) -> dict[str, Any]:
-        """The labelling expert's :class:`~tunnelpark_gym.expert.ExpertConfig` fields."""
-        return {
-            "plan_margins": self.plan_margins,
-            "speed_cap": self.speed_cap,
-            "coarse_margins": self.coarse_margins,
-        }
-
-    def beta(self, round_: int) -> float:
-        """The expert's share of executed actions in round ``round_`` >= 1."""
-        return float(self.beta0 * self.beta_decay ** (round_ - 1))
-
-    def round_seeds(self, round_: int, family_index: int, n: int) -> list[int]:
-        """Env seeds of round ``round_``'s episodes of the ``family_index``-th family."""
-        return data_seeds(self.seed, 10 * round_ + family_index, n)
-
-    def validation_seeds(self, family_index: int) -> list[int]:
-        """Env seeds of the per-round validation (stage 999: never a data stage)."""
-        return data_seeds(self.seed, 990 + family_index, self.eval_episodes)
-
-
-@dataclass
-class RoundStats:
-    """What one round collected and how its policy did."""
-
-    round: int
-    beta: float
-    episodes: int = 0
-    new_states: int = 0
-    total_states: int = 0
-    total_episodes: int = 0
-    rollout_success: dict[str, float] = field(default_factory=dict)
-    rollout_collision: dict[str, float] = field(default_factory=dict)
-    expert_failures: int = 0
-    errors: int = 0
-    cut: int = 0
-    label_seconds: float = 0.0
-    collect_seconds: float = 0.0
-    train_seconds: float = 0.0
-    val_mse: float = math.nan
-    eval_success: dict[str, float] = field(default_factory=dict)
-    model: str = ""
-    label_counts: dict[str, int] = field(default_factory=dict)  # labels of each kind, summed
-
-
-def _family_rates(records: Sequence[EpisodeRecord], families) -> tuple[dict, dict]:
-    succ, coll = {}, {}
-    for f in families:
-        rr = [r for r in records if r.family == f and not r.error]
-        succ[f] = float(np.mean([r.success for r in rr])) if rr else math.nan
-        coll[f] = float(np.mean([r.collision for r in rr])) if rr else math.nan
-    return succ, coll
-
-
-def run_dagger(
-    config: DaggerConfig,
-    out: Path,
-    collector: Collector,
-    init_data: Demonstrations | None = None,
-    evaluate_fn: Callable[[Path, str, list[int]], float] | None = None,
-    progress: bool = True,
-    command: str = "",
-    init_model: tuple[Any, ObsNormalizer] | None = None,
-) -> list[RoundStats]:
-    """Run DAgger (module doc) with ``collector``'s workers, writing to the folder ``out``
-    (made if missing). ``init_data`` replaces the round-0 expert rollouts; ``evaluate_fn(model
-    path, family, seeds) -> success rate`` scores each round's policy on validation seeds.
-    ``init_model``: ``(model, normalizer)`` (:func:`experiments.learning.load_for_training`)
-    trained on ``init_data`` already: round 0 does not fit, it is that model (saved as
-    ``round_00.zip``); the later rounds warm-start from it (or retrain from scratch)."""
-    out.mkdir(parents=True, exist_ok=True)
-    rng = seed_everything(config.seed)
-    env = gym.make(ENV_ID)
-    obs_space, act_space = env.observation_space, env.action_space
-    env.close()
-    stats: list[RoundStats] = []
-    t0 = time.perf_counter()
-    # ---------------------------------------------------------------- round 0: initial data
-    st0 = RoundStats(0, 1.0)
-    if init_data is None:
-        tasks = []
-        for k, fam in enumerate(config.families):
-            s = RolloutSettings(
-                fam, config.difficulty, beta=1.0, noise=config.noise,
-                label_budget=config.label_budget,
-            )  # fmt: skip
-            tasks += [(seed, s) for seed in config.round_seeds(0, k, config.init_episodes)]
-        recs = collector.run(
-            tasks, None, rng_seed=config.seed, progress=progress, desc="round 0 (expert)"
-        )
-        st0 = _record_stats(st0, recs, config.families)
-        keep = recs if config.noise > 0 else [r for r in recs if r.success]
-        data = records_to_demos(keep)
-    else:
-        data = init_data
-        st0.episodes = data.n_episodes
-    if len(data) == 0:
-        raise RuntimeError("round 0 produced no labelled states (every expert episode failed?)")
-    st0.collect_seconds = time.perf_counter() - t0
-    # ---------------------------------------------------------------- round 0: first fit
-    bc0 = BCConfig(**{**_fields(config.bc), "epochs": config.epochs, "seed": config.seed})
-    if init_model is None:
-        normalizer = _fit_normalizer(data, config.bc.mirror)
-        model = make_ppo(obs_space, act_space, config.policy, config.seed)
-        attach_normalizer(model.policy, normalizer)
-        model_path = _fit_round(model, normalizer, data, bc0, st0, out, config, progress, command)
-    else:
-        model, normalizer = init_model
-        if model.observation_space.shape != obs_space.shape:
-            raise ValueError(
-                f"init_model acts on observations of shape {model.observation_space.shape}, "
-                f"the env gives {obs_space.shape}"
-            )
-        model_path = _fit_round(
-            model, normalizer, data, bc0, st0, out, config, progress, command, fit=False
-        )
-    if evaluate_fn is not None:
-        st0.eval_success = _evaluate(evaluate_fn, model_path, config)
-    stats.append(st0)
-    _write_summary(out, stats, config, command)
-    # ---------------------------------------------------------------- rounds 1..R
-    for r in range(1, config.rounds + 1):
-        beta = config.beta(r)
-        st = RoundStats(r, beta)
-        t1 = time.perf_counter()
-        tasks = []
-        for k, fam in enumerate(config.families):
-            s = RolloutSettings(fam, config.difficulty, beta=beta, label_budget=config.label_budget)
-            tasks += [(seed, s) for seed in config.round_seeds(r, k, config.episodes_per_round)]
-        recs = collector.run(
-            tasks, model_path, rng_seed=config.seed + 7919 * r, progress=progress,
-            desc=f"round {r} (beta {beta:.2f})",
-        )  # fmt: skip
-        st = _record_stats(st, recs, config.families)
-        new = records_to_demos(recs)
-        data = data.concat(new)
-        st.new_states = len(new)
-        st.collect_seconds = time.perf_counter() - t1
-        if config.from_scratch:
-            normalizer = _fit_normalizer(data, config.bc.mirror)
-            model = make_ppo(obs_space, act_space, config.policy, config.seed + r)
-            attach_normalizer(model.policy, normalizer)
-            epochs = config.epochs
-        else:
-            epochs = config.epochs_per_round
-        bcr = BCConfig(**{**_fields(config.bc), "epochs": epochs, "seed": config.seed + r})
-        model_path = _fit_round(model, normalizer, data, bcr, st, out, config, progress, command)
-        if evaluate_fn is not None:
-            st.eval_success = _evaluate(evaluate_fn, model_path, config)
-        stats.append(st)
-        _write_summary(out, stats, config, command)
-        data.save(out / "data.npz")  # a crash later loses at most the next round
-        rng.random()  # keep the generator in use (documents that draws come from it only)
-    data.save(out / "data.npz")
-    shutil.copyfile(model_path, out / "final.zip")
-    final_meta = json.loads(model_path.with_suffix(".json").read_text())
-    final_meta["model"] = "final.zip"
-    (out / "final.json").write_text(json.dumps(final_meta, indent=2) + "\n")
-    plot_success(stats, config, out / "success_per_round.png")
-    return stats
-
-
-def _fit_normalizer(data: Demonstrations, mirror: bool) -> ObsNormalizer:
-    return ObsNormalizer.fit((with_mirror(data) if mirror else data).observations)
-
-
-def _fields(obj) -> dict[str, Any]:
-    return {k: getattr(obj, k) for k in obj.__dataclass_fields__}
-
-
-def _record_stats(st: RoundStats, recs: Sequence[EpisodeRecord], families) -> RoundStats:
-    st.episodes = len(recs)
-    st.rollout_success, st.rollout_collision = _family_rates(recs, families)
-    st.expert_failures = sum(r.expert_failed for r in recs)
-    st.errors = sum(bool(r.error) for r in recs)
-    st.cut = sum(r.cut for r in recs)
-    st.label_seconds = float(sum(r.label_seconds for r in recs))
-    st.label_counts = {}
-    for r in recs:
-        for k, v in r.label_counts.items():
-            st.label_counts[k] = st.label_counts.get(k, 0) + v
-    return st
-
-
-def _fit_round(
-    model, normalizer, data, bc, st, out, config, progress, command, fit: bool = True
-) -> Path:
-    """Train ``model`` on ``data`` (unless ``not fit``: a given model is kept as it is) and
-    export it as this round's checkpoint."""
-    train, val = data.split_by_seed(bc.val_fraction, key=config.seed)
-    t = time.perf_counter()
-    if fit:
-        hist = train_bc(
-            model.policy, normalizer, train, val, bc, progress, desc=f"train {st.round}"
-        )
-    else:
-        hist = BCHistory()
-    st.train_seconds = time.perf_counter() - t
-    st.val_mse = action_mse(model.policy, normalizer, val)
-    st.total_states = len(data)
-    st.total_episodes = data.n_episodes
-    name = f"round_{st.round:02d}"
-    meta = {
-        "kind": "dagger",
-        "round": st.round,
-        "trained_this_round": bool(fit),
-        "command": command,
-        "seed": config.seed,
-        "families": list(config.families),
-        "difficulty": config.difficulty,
-        "bc_config": _fields(bc),
-        "policy_spec": _fields(config.policy),
-        "train_episodes": train.n_episodes,
-        "val_episodes": val.n_episodes,
-        "train_steps": len(train),
-        "val_steps": len(val),
-        "val_mse": st.val_mse,
-        "history": hist.to_dict(),
-        "normalizer": normalizer.to_dict(),
-        "data_seed_range": [
-            min(data.seeds.values(), default=-1),
-            max(data.seeds.values(), default=-1),
-        ],
-    }
-    path = export_ppo(model, normalizer, out / f"{name}.zip", meta)
-    if fit:
-        plot_curves(hist, out / f"{name}_curves.png", f"DAgger round {st.round}", bc.loss)
-    st.model = path.name
-    return path
-
-
-def _evaluate(evaluate_fn, model_path: Path, config: DaggerConfig) -> dict[str, float]:
-    return {
-        fam: float(evaluate_fn(model_path, fam, config.validation_seeds(k)))
-        for k, fam in enumerate(config.families)
-    }
-
-
-_CSV_FIELDS = (
-    "round", "beta", "episodes", "new_states", "total_states", "total_episodes",
-    "expert_failures", "errors", "cut", "label_seconds", "collect_seconds", "train_seconds", "val_mse",
-    "model",
-)  # fmt: skip
-
-
-def _write_summary(out: Path, stats: Sequence[RoundStats], config: DaggerConfig, command: str):
-    fams = config.families
-    with open(out / "rounds.csv", "w", newline="") as fh:
-        w = csv.writer(fh)
-        head = list(_CSV_FIELDS)
-        head += [f"rollout_success_{f}" for f in fams] + [f"rollout_collision_{f}" for f in fams]
-        head += [f"eval_success_{f}" for f in fams]
-        kinds = sorted({k for s in stats for k in s.label_counts})
-        head += [f"labels_{k}" for k in kinds]
-        w.writerow(head)
-        for s in stats:
-            row = [getattr(s, k) for k in _CSV_FIELDS]
-            row += [s.rollout_success.get(f, math.nan) for f in fams]
-            row += [s.rollout_collision.get(f, math.nan) for f in fams]
-            row += [s.eval_success.get(f, math.nan) for f in fams]
-            row += [s.label_counts.get(k, 0) for k in kinds]
-            w.writerow(row)
-    summary = {
-        "command": command,
-        "config": {
-            **{k: v for k, v in _fields(config).items() if k not in ("bc", "policy")},
-            "bc": _fields(config.bc),
-            "policy": _fields(config.policy),
-        },
-        "rounds": [s.__dict__ for s in stats],
-    }
-    (out / "dagger.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
-
-
-def plot_success(stats: Sequence[RoundStats], config: DaggerConfig, path: Path) -> None:
-    """Success per round: each round's policy on the validation scenarios (when evaluated) and
-    the previous round's policy in its own rollouts (solid where ``beta = 0``)."""
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(7, 4), layout="constrained")
-    ax = fig.subplots()
-    colors = ["C0", "C1", "C2", "C3", "C4", "C5", "C6", "C7", "C8", "C9"]
-    rounds = [s.round for s in stats]
-    for k, fam in enumerate(config.families):
-        c = colors[k % len(colors)]
-        ev = [s.eval_success.get(fam, math.nan) for s in stats]
-        if any(math.isfinite(v) for v in ev):
-            ax.plot(rounds, [100 * v for v in ev], "o-", color=c, label=f"{fam}: policy of round")
-        # rollouts of round r are driven by the policy of round r - 1 (mixed with beta)
-        xs = [s.round - 1 for s in stats if s.round >= 1]
-        ys = [100 * s.rollout_success.get(fam, math.nan) for s in stats if s.round >= 1]
-        if xs:
-            ax.plot(xs, ys, "s--", color=c, alpha=0.6, label=f"{fam}: its next rollouts (beta mix)")
-        if stats and stats[0].rollout_success.get(fam) is not None and stats[0].episodes:
-            v = stats[0].rollout_success.get(fam, math.nan)
-            if math.isfinite(v):
-                ax.axhline(100 * v, color=c, ls=":", lw=1, label=f"{fam}: expert (round-0 demos)")
-    ax.set_xlabel("DAgger round (0 = behaviour cloning on the initial data)")
-    ax.set_ylabel("success rate (%)")
-    ax.set_ylim(-2, 102)
-    ax.set_xticks(rounds)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="lower right")
-    ax.set_title("DAgger: success per round")
-    fig.savefig(path, dpi=110)
-
-
-# ============================================================================ CLI
 def build_parser() -> argparse.ArgumentParser:
     d = DaggerConfig()
     p = argparse.ArgumentParser(
@@ -536,7 +78,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--epochs-per-round", type=int, default=d.epochs_per_round)
     p.add_argument("--from-scratch", action="store_true", help="retrain a fresh net every round")
     p.add_argument("--difficulty", type=float, default=d.difficulty)
-    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--workers", type=int, default=None, help="workers (default 2; Ray: every CPU)")
+    p.add_argument("--ray", metavar="ADDRESS", help="collect on Ray ('local' starts one here)")
     p.add_argument(
         "--max-episode-steps", type=int, default=d.max_episode_steps,
         help="step limit of the collection rollouts",
@@ -547,7 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     p.add_argument("--eval-episodes", type=int, default=0, help="validation episodes per family")
     p.add_argument(
-        "--labels", choices=sorted(LABELLERS), default=d.labels,
+        "--labels", choices=sorted(LABELLER_NAMES), default=d.labels,
         help="labels of the rounds' states: the expert's own actions (time-indexed tracking, "
         "re-solves off the plan), 'follow': its tracking law at the plan point nearest the car, "
         "'replan': the same on a plan made afresh from the car's state every few labels, "
@@ -557,11 +100,16 @@ def build_parser() -> argparse.ArgumentParser:
     add_fit_arguments(p)
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--no-progress", action="store_true")
+    add_config_argument(p)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    try:
+        args = parse_args(parser, argv)
+    except ValueError as exc:
+        raise SystemExit(f"train_dagger: {exc}") from None
     import torch
 
     command = "python -m experiments.train_dagger " + shlex.join(
@@ -594,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
         )
     except ValueError as exc:
         raise SystemExit(f"train_dagger: {exc}") from None
-    if args.workers < 1:
+    if args.workers is not None and args.workers < 1:
         raise SystemExit(f"train_dagger: --workers must be >= 1, got {args.workers}")
     out = Path(args.out)
     if out.exists():
@@ -607,8 +155,6 @@ def main(argv: list[str] | None = None) -> int:
         torch.set_num_threads(args.threads)
     init = None
     if args.init_dataset:
-        from .train_bc import load_datasets
-
         try:
             init, _ = load_datasets(args.init_dataset)
         except (FileNotFoundError, ValueError) as exc:
@@ -619,6 +165,9 @@ def main(argv: list[str] | None = None) -> int:
             raise SystemExit(
                 "train_dagger: --init-model needs the --init-dataset it was trained on"
             )
+        from tunnelpark_gym.learning.features import GoalZoom
+        from tunnelpark_gym.learning.model import load_for_training, widen_for_goal_zoom
+
         try:
             init_model = load_for_training(args.init_model)
             model, norm = init_model
@@ -629,16 +178,30 @@ def main(argv: list[str] | None = None) -> int:
                 init_model = (model, norm)
         except (FileNotFoundError, ValueError) as exc:
             raise SystemExit(f"train_dagger: {exc}") from None
+    workers = args.workers if (args.workers is not None or args.ray) else 2
     evaluate_fn = None
     if config.eval_episodes:
-        evaluate_fn = _evaluate_with_experiments(config.difficulty, args.workers)
+        evaluate_fn = _validation_scorer(config.difficulty, workers or 2)
     t0 = time.perf_counter()
     env_kwargs = {"max_episode_steps": config.max_episode_steps}
+    from tunnelpark_gym.learning.labeller import LABELLERS
+
     factory = functools.partial(LABELLERS[config.labels], **config.expert_fields())
-    with Collector(args.workers, env_kwargs, factory) as collector:
-        stats = run_dagger(
-            config, out, collector, init, evaluate_fn, not args.no_progress, command, init_model
-        )
+    out.mkdir(parents=True)
+    write_settings(out / "settings.toml", parser, args, note=command)
+    backend = "ray" if args.ray else "local"
+    try:
+        with (
+            interruptible(),
+            Collector(workers, env_kwargs, factory, backend=backend, address=args.ray) as collector,
+        ):
+            stats = run_dagger(
+                config, out, collector, init, evaluate_fn, not args.no_progress, command,
+                init_model,
+            )  # fmt: skip
+    except DaggerInterrupted as stop:
+        print(_stopped(stop), file=sys.stderr)
+        return 128 + stop.signum
     for s in stats:
         parts = [f"round {s.round}: {s.total_episodes} episodes / {s.total_states} states"]
         if s.rollout_success:
@@ -657,9 +220,20 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _evaluate_with_experiments(difficulty: float, workers: int):
-    """The validation scorer: ``experiments.evaluate`` on the given seeds (success rate)."""
-    from .evaluate import success_rate
+def _stopped(stop: DaggerInterrupted) -> str:
+    """The one line of an interrupted run: what was kept and how to go on."""
+    if stop.last_round < 0:
+        return f"interrupted during round 0: nothing trained yet in {stop.out}"
+    last = stop.out / f"round_{stop.last_round:02d}.zip"
+    return (
+        f"interrupted: rounds 0..{stop.last_round} kept in {stop.out} ({last.name}, data.npz, "
+        f"rounds.csv); go on with --init-dataset {stop.out / 'data.npz'} --init-model {last}"
+    )
+
+
+def _validation_scorer(difficulty: float, workers: int):
+    """Each round's validation: the success rate on the given seeds."""
+    from tunnelpark_gym.learning.evaluation import success_rate
 
     def fn(model_path: Path, family: str, seeds: list[int]) -> float:
         return success_rate(str(model_path), family, seeds, difficulty, workers)

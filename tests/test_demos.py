@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 import tunnelpark_gym  # noqa: F401
-from experiments.generate_demos import generate, load_demos, main
+from experiments.generate_demos import main
 from tunnelpark_gym.expert import PLAN_STATUS_CODES
+from tunnelpark_gym.learning.demos import generate, load_demos
 
 
 def _die_on_seed_11(seed):
@@ -148,8 +149,8 @@ def test_clean_demos_label_with_the_executed_action(dataset):
 
 
 def test_noisy_demos_execute_noise_and_label_the_experts_clean_action(dataset, tmp_path):
-    from experiments.learning import load_minari
     from tunnelpark_gym.expert import PlannerExpert
+    from tunnelpark_gym.learning.data import load_minari
 
     noise = 0.1
     out = tmp_path / "dart"

@@ -11,15 +11,16 @@ import pytest
 
 import tunnelpark_gym  # noqa: F401
 from experiments import evaluate as ev
-from experiments.policies import (
+from planners.datatypes import Configuration, Scenario
+from tunnelpark_gym.learning.evaluation import summarise
+from tunnelpark_gym.learning.policy import (
     Policy,
     PolicyUnavailable,
     RandomPolicy,
     detect_sb3_algorithm,
     load_policy,
 )
-from experiments.rollout import EpisodeResult, gear_changes, path_length, run_episode, summarise
-from planners.datatypes import Configuration, Scenario
+from tunnelpark_gym.learning.rollout import EpisodeResult, gear_changes, path_length, run_episode
 
 
 def ep(outcome, **kw):

@@ -9,7 +9,7 @@ import pytest
 
 import tunnelpark_gym  # noqa: F401  (registers the ids)
 from tunnelpark_gym.expert import PlannerExpert, Reference
-from tunnelpark_gym.labeller import LabellerConfig, PlanFollowLabeller, interpolated, match
+from tunnelpark_gym.learning.labeller import LabellerConfig, PlanFollowLabeller, interpolated, match
 
 
 def _line_reference(n: int = 40, v: float = 1.0, dt: float = 0.1, stand: int = 0) -> Reference:

@@ -1,4 +1,4 @@
-"""Behaviour cloning, DAgger and the RL baselines (experiments.learning / train_* / report).
+"""Behaviour cloning, DAgger and the RL baselines (tunnelpark_gym.learning / train_* / report).
 
 Fast tests train on tiny data labelled by a stub expert whose action is a known function of
 the observation, so that what the learner reproduces and what DAgger aggregates can be
@@ -18,7 +18,7 @@ import pytest
 import torch
 
 import tunnelpark_gym  # noqa: F401  (registers the envs)
-from experiments import learning as L
+import tunnelpark_gym.learning as L
 
 ENV_ID = "tunnelpark_gym:TunnelPark-v0"
 SHORT = {"max_episode_steps": 40}
@@ -217,7 +217,7 @@ def test_goal_zoom_reads_the_goal_in_metres_through_fold_export_and_load(tmp_pat
     raw ones; the saved zip loads through SB3 and for further training with the same actions."""
     from stable_baselines3 import PPO
 
-    from tunnelpark_gym.features import GoalZoom
+    from tunnelpark_gym.learning.features import GoalZoom
 
     rng = np.random.default_rng(4)
     env = gym.make(ENV_ID)
@@ -314,7 +314,7 @@ def test_saved_model_loads_through_sb3_with_the_same_actions(minari_dir, tmp_pat
     from stable_baselines3 import PPO
     from stable_baselines3.common.policies import ActorCriticPolicy
 
-    from experiments.train_bc import fit
+    from tunnelpark_gym.learning.bc import fit
 
     demos, _ = L.load_minari(minari_dir, success_only=False)
     env = gym.make(ENV_ID)
@@ -340,7 +340,7 @@ def test_saved_model_loads_through_sb3_with_the_same_actions(minari_dir, tmp_pat
 
 
 def test_an_exported_model_loads_for_training_as_it_was_trained(minari_dir, tmp_path):
-    from experiments.train_bc import fit
+    from tunnelpark_gym.learning.bc import fit
 
     demos, _ = L.load_minari(minari_dir, success_only=False)
     env = gym.make(ENV_ID)
@@ -368,9 +368,9 @@ def test_dagger_from_a_trained_model_starts_from_it(minari_dir, tmp_path, zoom):
     round 1 trains further from it on the aggregate."""
     from stable_baselines3 import PPO
 
-    from experiments.train_bc import fit
-    from experiments.train_dagger import DaggerConfig, run_dagger
-    from tunnelpark_gym.features import GoalZoom
+    from tunnelpark_gym.learning.bc import fit
+    from tunnelpark_gym.learning.dagger import DaggerConfig, run_dagger
+    from tunnelpark_gym.learning.features import GoalZoom
 
     demos, _ = L.load_minari(minari_dir, success_only=False)
     env = gym.make(ENV_ID)
@@ -468,7 +468,7 @@ def test_beta_one_executes_the_expert_and_noise_perturbs_it():
 
 
 def test_dagger_aggregates_expert_labels_not_learner_actions(tmp_path):
-    from experiments.train_dagger import DaggerConfig, run_dagger
+    from tunnelpark_gym.learning.dagger import DaggerConfig, run_dagger
 
     cfg = DaggerConfig(
         families=("parallel", "perpendicular"), rounds=2, episodes_per_round=2, init_episodes=2,
@@ -614,7 +614,7 @@ def test_train_rl_rejects_bad_combinations(tmp_path):
 
 
 def test_family_mix_draws_from_the_given_families():
-    from experiments.train_rl import FamilyMix
+    from tunnelpark_gym.learning.rl import FamilyMix
 
     env = FamilyMix(gym.make(ENV_ID), ("parallel", "angled"), 0.5)
     seen = set()
@@ -696,7 +696,7 @@ def test_shipped_checkpoint_reproduces_its_documented_figure(name):
     rate (measured on all of them) within 2.5 binomial standard errors of the smaller sample."""
     from stable_baselines3 import PPO
 
-    from experiments.evaluate import evaluate, summary_rows
+    from tunnelpark_gym.learning.evaluation import evaluate, summary_rows
     from tunnelpark_gym.policies import load_shipped, shipped_info, shipped_path
 
     model = load_shipped(name)

@@ -5,18 +5,19 @@ The env observes the goal in the car's frame divided by 20 m (``obs[2:4]``, see
 :data:`tunnelpark_gym.env.OBS_DISTANCE_SCALE`), so that the whole car park fits in a few units.
 Near the goal that makes the offsets a parking policy has to act on tiny: a car 0.3 m to the
 side of the bay's centre line (outside the 0.25 m success tolerance, so it must manoeuvre) and
-one 0.05 m to the side (parked) differ by 0.0125 in the observation. A network fitted by
-regression on such inputs learns "stand still" for both (measured: DAgger learners stood at
-rest 0.25-0.4 m to the side of the goal until the time limit where the expert's label was full
-acceleration). :class:`GoalZoom` appends ``tanh(offset / zoom)`` for both components
+one 0.05 m to the side (parked) differ by 0.0125 in the observation, and a network fitted by
+regression on such inputs learns "stand still" for both (``docs/notes/learning.md``).
+:class:`GoalZoom` appends ``tanh(offset / zoom)`` for both components
 (``zoom`` in metres, e.g. 0.5: 0.3 m reads 0.54, 0.05 m reads 0.1, 2 m and more about 1).
 
 The extractor holds an affine map of its input (``in_mean``, ``in_std`` for the two goal
 components, buffers saved with the model): trained on standardised observations it first maps
 them back to the env's units; once the standardisation is folded into the first linear layers
-(:func:`experiments.learning.fold_normalizer`) the map is the identity and the saved model acts
+(:func:`tunnelpark_gym.learning.model.fold_normalizer`) the map is the identity and the saved model acts
 on raw observations. SB3 stores the class by its import path, so a saved model loads wherever
-``tunnelpark_gym`` is installed.
+``tunnelpark_gym`` is installed (the shipped ``dagger.zip`` names the old path
+``tunnelpark_gym.features``, a deprecated alias of this module). Importing this module imports
+torch and stable-baselines3: :mod:`tunnelpark_gym.learning` imports it only on first use.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ import gymnasium as gym
 import torch
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
-from .env import OBS_DISTANCE_SCALE
+from tunnelpark_gym.env import OBS_DISTANCE_SCALE
 
 __all__ = ["GoalZoom", "GOAL_INDEX"]
 

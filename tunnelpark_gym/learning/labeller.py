@@ -1,4 +1,5 @@
-"""Time-free expert labels for DAgger: the expert's tracking law at the plan point nearest the car.
+"""DAgger's labellers: the expert's tracking law at the plan point nearest the car, and the
+factories (:data:`LABELLERS`) that build each labeller in a worker.
 
 :class:`~tunnelpark_gym.expert.PlannerExpert` tracks its plan in *time*: its action at step k
 is ``u_ff(t_k) - K_k (s - s_ref(t_k))``. When the expert drives, the car is where the clock
@@ -7,7 +8,7 @@ or ahead of the plan's clock: the time-indexed label then says "catch up" (or "w
 the expert's thresholds the expert re-solves and answers with a new manoeuvre. Both depend on
 the episode's history (the clock, earlier re-solves), not on the state the learner sees, so the
 same observation gets different labels in different episodes, which a memoryless policy cannot
-fit (measured: DAgger's aggregate action error rose from 0.054 to 0.149 over three rounds).
+fit (``docs/notes/learning.md``).
 
 :class:`PlanFollowLabeller` answers with the same tracking law, indexed by *where the car is*:
 
@@ -32,8 +33,7 @@ the match restarts on whatever reference the expert then holds.
 With ``replan_every = k > 0`` the labels stop depending on the episode's start as well: every
 k labels the expert plans afresh from the car's state (its whole first-plan procedure) and the
 labels follow that plan, so a state's label is what the expert would do from (near) there.
-Planning from a moving car is slow: with k = 5 a perpendicular episode took a median 22 s of
-labelling (10 episodes, all parked), against about 1 s with k = 0.
+Planning from a moving car is slow (``docs/notes/learning.md``).
 
 With ``restart = True`` the expert plans afresh from the car's state (its first-plan
 procedure) only where the follow law stops being the expert's answer from there, and the labels
@@ -45,16 +45,13 @@ for ``back + ahead`` labels):
 * the car stands (``|v| <= stand_speed``) where the matched point moves
   (``|v_ref| >= stand_ref_speed``), e.g. a learner stopped short of the goal on the plan's
   braking run. There the follow law is weak and ambiguous: the feed-forward brakes while the
-  feedback on the speed deficit accelerates (on DAgger's aggregate, for a stopped car 0.6-1 m
-  short of the goal and aligned: a mean 0.045 of the full acceleration towards the goal, a tenth
-  of the labels away from it). A plan from the standing car starts at rest, and its first
+  feedback on the speed deficit accelerates. A plan from the standing car starts at rest, and its first
   control is the label until the car moves;
 * the car stands at the plan's end (nothing but standstill left of the plan from the matched
   point on) without being parked (the env's success criteria), e.g. a learner that drove into
   the bay 0.3 m to one side of it. There the follow law is all but blind: at rest a lateral
-  offset cannot be steered out, and its labels are near zero (on DAgger's aggregate, for a car
-  at rest within 1 m of the goal, aligned, 0.2-0.5 m to one side: a mean |a| of 0.07 of the
-  full acceleration), which a learner fits by standing until the time limit. The fresh plan's
+  offset cannot be steered out, and its labels are near zero, which a learner fits by standing
+  until the time limit. The fresh plan's
   manoeuvre (out and in again) is the label. After such a restart the next one of this kind
   waits ``back + ahead`` labels, so that a plan that leaves nothing to do is not re-made at
   every label.
@@ -62,15 +59,28 @@ for ``back + ahead`` labels):
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
 import numpy as np
 
 from planners.datatypes import wrap_angle
+from planners.validation import check_int, check_number, check_type
+from tunnelpark_gym.expert import ExpertConfig, PlannerExpert, Reference
 
-from .expert import ExpertConfig, PlannerExpert, Reference
+__all__ = [
+    "LabellerConfig",
+    "PlanFollowLabeller",
+    "match",
+    "interpolated",
+    "expert_labeller",
+    "follow_labeller",
+    "REPLAN_EVERY",
+    "LABELLERS",
+]
 
 
 @dataclass(frozen=True)
@@ -98,21 +108,17 @@ class LabellerConfig:
     stand_ref_speed: float = 0.3
 
     def __post_init__(self) -> None:
+        own = "LabellerConfig"
         for f in fields(self):
             v = getattr(self, f.name)
             if f.name == "restart":
-                if not isinstance(v, (bool, np.bool_)):
-                    raise ValueError(f"LabellerConfig.restart must be a bool, got {v!r}")
+                check_type(own, f.name, v, (bool, np.bool_))
             elif f.name in ("back", "ahead", "replan_every"):
-                if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
-                    raise ValueError(f"LabellerConfig.{f.name} must be an integer >= 0, got {v!r}")
+                check_int(own, f.name, v, lo=0)
+            elif f.name.startswith("tube"):
+                check_number(own, f.name, v, lo=0, lo_open=True)
             else:
-                ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-                if not ok or v < 0 or (f.name.startswith("tube") and v == 0):
-                    raise ValueError(
-                        f"LabellerConfig.{f.name} must be a finite number "
-                        f"{'> 0' if f.name.startswith('tube') else '>= 0'}, got {v!r}"
-                    )
+                check_number(own, f.name, v, lo=0)
 
 
 def match(ref: Reference, state: np.ndarray, around: int, cfg: LabellerConfig) -> tuple[int, float]:
@@ -332,3 +338,40 @@ class PlanFollowLabeller:
 
     def __call__(self, observation):
         return self.predict(observation)[0]
+
+
+# ------------------------------------------------------------------ labeller factories
+def expert_labeller(env, **expert):
+    """The planner expert itself as the labeller, with the
+    :class:`~tunnelpark_gym.expert.ExpertConfig` fields ``expert`` (e.g. ``plan_margins``,
+    ``speed_cap``, ``coarse_margins``; picklable, for the worker processes)."""
+    config = ExpertConfig(**expert)
+    PlannerExpert.prepare(config)
+    return PlannerExpert(env, config)
+
+
+def follow_labeller(env, replan_every: int = 0, restart: bool = False, **expert):
+    """The time-free labeller (:class:`PlanFollowLabeller`): the expert's tracking law at the
+    plan point nearest the car, on a plan made afresh from the car's state every
+    ``replan_every`` labels (0: the episode's first plan) and, with ``restart``, where the car
+    leaves the tube or stands where the plan moves; ``expert``: the expert's
+    :class:`~tunnelpark_gym.expert.ExpertConfig` fields (picklable, for the worker processes)."""
+    config = ExpertConfig(**expert)
+    PlanFollowLabeller.prepare(config)
+    labeller = LabellerConfig(replan_every=replan_every, restart=restart)
+    return PlanFollowLabeller(env, config, labeller)
+
+
+#: labels per fresh plan of the "replan" labeller
+REPLAN_EVERY = 5
+
+#: DAgger's labellers by name (``factory(env, **expert_config_fields)``): the expert as it
+#: drives (time-indexed tracking, re-solves off the plan) or its tracking law at the plan point
+#: nearest the car, on the episode's first plan, on a fresh plan every few labels, or on a fresh
+#: plan where the car leaves the tube or stands
+LABELLERS: dict[str, Callable] = {
+    "expert": expert_labeller,
+    "follow": follow_labeller,
+    "replan": functools.partial(follow_labeller, replan_every=REPLAN_EVERY),
+    "restart": functools.partial(follow_labeller, restart=True),
+}

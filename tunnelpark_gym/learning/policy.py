@@ -1,5 +1,5 @@
-"""Policies that the evaluation and the demo programs drive: the planner expert, a random
-policy and stable-baselines3 models, behind one small interface.
+"""The policy interface that the episode runner drives, and loading policies by name or path:
+the planner expert (clean or with DART noise), a random policy and stable-baselines3 models.
 
 :func:`load_policy` turns a name or a path into a :class:`Policy`:
 
@@ -37,9 +37,13 @@ from typing import Any
 
 import numpy as np
 
+from .model import quiet_alias_warnings
+
 __all__ = [
     "Policy",
     "ExpertPolicy",
+    "NoisyExpertPolicy",
+    "NOISE_STREAM",
     "RandomPolicy",
     "SB3Policy",
     "PolicyUnavailable",
@@ -47,12 +51,15 @@ __all__ = [
     "register_policy",
     "policy_names",
     "detect_sb3_algorithm",
+    "load_sb3",
     "ENV_FLAT",
     "ENV_GOAL",
 ]
 
 ENV_FLAT = "TunnelPark-v0"
 ENV_GOAL = "TunnelParkGoal-v0"
+#: second entry of the DART noise generator's seed (the first is the episode's env seed)
+NOISE_STREAM = 0xDA27
 
 
 class PolicyUnavailable(ValueError):
@@ -61,7 +68,7 @@ class PolicyUnavailable(ValueError):
 
 @dataclass
 class Policy:
-    """What :func:`experiments.rollout.run_episode` drives.
+    """What :func:`tunnelpark_gym.learning.rollout.run_episode` drives.
 
     ``name`` labels the rows; ``env_id`` / ``env_kwargs`` say which env it acts in.
     ``bind(env)`` is called before each episode with the env it will act in, ``reset(seed)``
@@ -153,6 +160,44 @@ class ExpertPolicy(Policy):
             "expert_replans": int(info.get("n_replans", 0)),
             "expert_decision_time": float(info.get("decision_time", math.nan)),
         }
+
+
+class NoisyExpertPolicy(ExpertPolicy):
+    """The planner expert whose executed action carries Gaussian noise (DART).
+
+    ``act(obs)`` returns ``clip(expert action + N(0, noise^2 I), -1, 1)`` (normalised action
+    units); the clean expert action of that decision is kept in :attr:`label` and written to
+    the dataset's infos as ``expert_action``. ``noise = 0`` gives the expert itself (and
+    ``expert_action`` equal to the executed action). ``reset(seed)`` reseeds the noise from the
+    episode's seed (:data:`NOISE_STREAM`).
+    """
+
+    def __init__(self, noise: float, name: str = "planner", config=None):
+        noise = float(noise)
+        if not (np.isfinite(noise) and 0.0 <= noise <= 2.0):
+            raise ValueError(f"noise must be a number in [0, 2], got {noise!r}")
+        super().__init__(name=name, config=config)
+        self.noise = noise
+        self.label = np.zeros(2, np.float32)
+        self._rng = np.random.default_rng([0, NOISE_STREAM])
+
+    def reset(self, seed: int | None = None) -> None:
+        super().reset(seed)
+        self._rng = np.random.default_rng([int(seed or 0), NOISE_STREAM])
+        self.label = np.zeros(2, np.float32)
+
+    def act(self, obs) -> np.ndarray:
+        clean = np.asarray(super().act(obs), np.float32).reshape(-1)
+        self.label = clean.copy()
+        if self.noise == 0.0:
+            return clean
+        noisy = clean + self._rng.normal(0.0, self.noise, clean.shape)
+        return np.clip(noisy, -1.0, 1.0).astype(np.float32)
+
+    def dataset_info(self, info):
+        row = super().dataset_info(info)
+        row["expert_action"] = self.label.astype(np.float64).copy()
+        return row
 
 
 class RandomPolicy(Policy):
@@ -312,9 +357,11 @@ def load_sb3(path: str | Path, name: str | None = None, device: str = "cpu") -> 
 
             if algo not in _ALGOS:
                 raise ValueError(f"model {str(path)!r}: unknown algorithm {algo!r}")
-            model = getattr(sb3, algo).load(path, device=device)
+            with quiet_alias_warnings():
+                model = getattr(sb3, algo).load(path, device=device)
         else:
-            model = _load_bare_policy(path, meta, device)
+            with quiet_alias_warnings():
+                model = _load_bare_policy(path, meta, device)
     except ValueError:
         raise
     except Exception as exc:  # torch / SB3 errors of a damaged file

@@ -50,7 +50,12 @@ def shipped_info(name: str) -> dict[str, Any]:
 
 
 def load_shipped(name: str, device: str = "cpu"):
-    """``stable_baselines3.PPO.load`` of shipped policy ``name``."""
+    """``stable_baselines3.PPO.load`` of shipped policy ``name`` (``dagger.zip`` names its
+    features extractor by the deprecated path ``tunnelpark_gym.features``; loading it here does
+    not warn)."""
     from stable_baselines3 import PPO
 
-    return PPO.load(shipped_path(name), device=device)
+    from tunnelpark_gym.learning.model import quiet_alias_warnings
+
+    with quiet_alias_warnings():
+        return PPO.load(shipped_path(name), device=device)
