@@ -20,7 +20,7 @@ import sys
 from pathlib import Path
 
 from tunnelpark_gym.learning.config import add_config_argument, parse_args, write_settings
-from tunnelpark_gym.learning.rl import FamilyMix, RLConfig, make_vec_env, train
+from tunnelpark_gym.learning.rl import VEC_KINDS, FamilyMix, RLConfig, make_vec_env, train
 
 __all__ = ["FamilyMix", "make_vec_env", "train", "build_parser", "main"]
 
@@ -38,7 +38,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--n-envs", type=int, default=4)
-    p.add_argument("--vec", choices=("dummy", "subproc"), default="dummy")
+    p.add_argument(
+        "--vec",
+        choices=VEC_KINDS,
+        default="native",
+        help="native: all cars in one batched env (default); dummy/subproc: SB3 wrappers",
+    )
     p.add_argument("--family", nargs="+", default=["parallel", "perpendicular"])
     p.add_argument("--difficulty", type=float, default=0.5)
     p.add_argument(

@@ -562,9 +562,10 @@ def test_labeller_factories_are_picklable_with_their_margins():
     "extra",
     [
         ["--algo", "ppo", "--n-steps", "64"],
+        ["--algo", "ppo", "--n-steps", "64", "--vec", "dummy"],
         ["--algo", "sac", "--her", "--learning-starts", "50", "--max-episode-steps", "40"],
     ],
-    ids=["ppo", "sac-her"],
+    ids=["ppo-native", "ppo-dummy", "sac-her-native"],
 )
 def test_train_rl_runs_a_few_hundred_steps(tmp_path, extra):
     from experiments import train_rl

@@ -38,9 +38,11 @@ from tunnelpark_gym import MAX_EPISODE_STEPS
 from .data import data_seeds
 from .model import load_ppo
 
-__all__ = ["RLConfig", "FamilyMix", "make_vec_env", "train", "plot_success_curve"]
+__all__ = ["VEC_KINDS", "RLConfig", "FamilyMix", "make_vec_env", "train", "plot_success_curve"]
 
 ENV_FLAT = "tunnelpark_gym:TunnelPark-v0"
+#: how the training envs are batched (RLConfig.vec)
+VEC_KINDS = ("native", "dummy", "subproc")
 ENV_GOAL = "tunnelpark_gym:TunnelParkGoal-v0"
 
 
@@ -48,8 +50,10 @@ ENV_GOAL = "tunnelpark_gym:TunnelParkGoal-v0"
 class RLConfig:
     """A baseline run (module doc): ``algo`` "ppo" or "sac", ``her`` (SAC only), ``init`` (PPO
     only: a BC / DAgger model to start from), ``timesteps`` (env steps, all envs), ``seed``,
-    ``out`` (folder), ``n_envs`` vectorised as ``vec`` ("dummy" or "subproc"), ``family``
-    (families drawn per reset), ``difficulty``, ``max_episode_steps`` (training envs' limit;
+    ``out`` (folder), ``n_envs`` vectorised as ``vec`` ("native": the batched
+    :class:`tunnelpark_gym.vector.TunnelParkVectorEnv` behind SB3's ``VecEnv`` interface, one
+    call steps every car, the families dealt round-robin over the cars; "dummy" or "subproc":
+    SB3's wrappers of single envs, the family drawn per reset), ``family``, ``difficulty``, ``max_episode_steps`` (training envs' limit;
     None: the registration's), ``eval_freq`` / ``eval_episodes``, ``lr``, ``n_steps`` (PPO),
     ``learning_starts`` (SAC), ``threads`` (torch; 0: its default), ``no_progress``. A bad
     value raises ``ValueError`` naming the option."""
@@ -61,7 +65,7 @@ class RLConfig:
     init: str | None = None
     seed: int = 0
     n_envs: int = 4
-    vec: str = "dummy"
+    vec: str = "native"
     family: tuple[str, ...] = ("parallel", "perpendicular")
     difficulty: float = 0.5
     max_episode_steps: int | None = None
@@ -78,7 +82,7 @@ class RLConfig:
 
         own = "RLConfig"
         check_choice(own, "algo", self.algo, ("ppo", "sac"))
-        check_choice(own, "vec", self.vec, ("dummy", "subproc"))
+        check_choice(own, "vec", self.vec, VEC_KINDS)
         if self.her and self.algo != "sac":
             raise ValueError("--her needs --algo sac")
         if self.init and self.algo != "ppo":
@@ -144,10 +148,26 @@ def make_vec_env(
     seed: int,
     max_steps: int | None = None,
 ):
-    """K envs of ``env_id`` in SB3's ``DummyVecEnv`` or ``SubprocVecEnv``, monitored and
-    seeded ``seed, seed + 1, ...``; ``max_steps`` replaces the registered step limit."""
+    """K envs of ``env_id`` as one SB3 ``VecEnv``, monitored and seeded ``seed, seed + 1,
+    ...``; ``max_steps`` replaces the registered step limit. ``vec="native"``: the batched env
+    (:func:`tunnelpark_gym.vector.sb3.make_vec_env`, car i of family ``families[i % len]``);
+    "dummy" / "subproc": SB3's ``DummyVecEnv`` / ``SubprocVecEnv`` over single envs."""
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMonitor
+
+    if vec == "native":
+        from tunnelpark_gym import MAX_EPISODE_STEPS as limit
+        from tunnelpark_gym.vector.sb3 import make_vec_env as native
+
+        fams = tuple(families)
+        return native(
+            n_envs,
+            seed=seed,
+            goal=env_id == ENV_GOAL,
+            family=[fams[i % len(fams)] for i in range(n_envs)],
+            difficulty=difficulty,
+            max_episode_steps=limit if max_steps is None else int(max_steps),
+        )
 
     fns = [_make_env(env_id, tuple(families), difficulty, max_steps) for _ in range(n_envs)]
     if vec == "subproc" and n_envs > 1:
