@@ -132,6 +132,12 @@ class Scenario:
                 raise ValueError(
                     f"Scenario.obstacles[{i}] needs at least 3 vertices, got {arr.shape[0]}"
                 )
+            cross = _self_crossing(arr)
+            if cross is not None:
+                raise ValueError(
+                    f"Scenario.obstacles[{i}] is self-intersecting: its edges {cross[0]} and "
+                    f"{cross[1]} cross (give its vertices in boundary order, or split it)"
+                )
             if abs(_signed_area(arr)) < 1e-12:
                 raise ValueError(f"Scenario.obstacles[{i}] has zero area")
             obs.append(arr)
@@ -150,6 +156,35 @@ class Scenario:
         object.__setattr__(self, "origin", origin)
         if not isinstance(self.name, str):
             raise ValueError(f"Scenario.name must be a string, got {self.name!r}")
+
+    @classmethod
+    def _trusted(
+        cls,
+        start: Configuration,
+        goal: Configuration,
+        obstacles: tuple[np.ndarray, ...],
+        region: tuple[float, float, float, float],
+        name: str = "scenario",
+        origin: tuple[float, float] = (0.0, 0.0),
+    ) -> Scenario:
+        """A scenario from a generator's own output, without validating it again.
+
+        For project code whose output is valid by construction (``tunnelpark_gym.scenarios``):
+        ``obstacles`` a tuple of read-only float ``(k, 2)`` arrays, ``k >= 3``, simple and of
+        non-zero area; ``region`` 4 finite floats with ``x_min < x_max``, ``y_min < y_max``;
+        ``origin`` 2 finite floats. Anything else goes through the public constructor.
+        """
+        self = object.__new__(cls)
+        for key, value in (
+            ("start", start),
+            ("goal", goal),
+            ("obstacles", obstacles),
+            ("region", region),
+            ("name", name),
+            ("origin", origin),
+        ):
+            object.__setattr__(self, key, value)
+        return self
 
     @classmethod
     def create(
@@ -219,6 +254,58 @@ def _signed_area(poly: np.ndarray) -> float:
     x, y = rel[:, 0], rel[:, 1]
     # consecutive vertices; the closing edge ends at the first vertex, (0, 0) here
     return 0.5 * float(x[:-1] @ y[1:] - y[:-1] @ x[1:])
+
+
+def _self_crossing(poly: np.ndarray) -> tuple[int, int] | None:
+    """The first pair of non-adjacent edges of a polygon that properly cross, else None.
+
+    Edge ``i`` runs from vertex ``i`` to vertex ``i + 1`` (the last one closes the polygon).
+    Coordinates are taken relative to the first vertex, so a polygon far from the origin is
+    judged as precisely as one near it; edges that only touch do not count.
+    """
+    k = len(poly)
+    if k < 4:
+        return None
+    rel = np.asarray(poly, dtype=float) - poly[0]
+    scale = float(np.abs(rel).max()) or 1.0
+    eps = 1e-12 * scale * scale
+    if k <= 16:  # plain floats beat numpy's per-call overhead on small polygons
+        pts = rel.tolist()
+        for i in range(k - 2):
+            ax, ay = pts[i]
+            bx, by = pts[i + 1]
+            for j in range(i + 2, k if i > 0 else k - 1):
+                cx, cy = pts[j]
+                dx, dy = pts[(j + 1) % k]
+                d1 = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+                d2 = (bx - ax) * (dy - ay) - (by - ay) * (dx - ax)
+                if not ((d1 > eps and d2 < -eps) or (d1 < -eps and d2 > eps)):
+                    continue
+                d3 = (dx - cx) * (ay - cy) - (dy - cy) * (ax - cx)
+                d4 = (dx - cx) * (by - cy) - (dy - cy) * (bx - cx)
+                if (d3 > eps and d4 < -eps) or (d3 < -eps and d4 > eps):
+                    return i, j
+        return None
+    a = rel
+    b = np.roll(rel, -1, axis=0)
+    i, j = np.triu_indices(k, 2)
+    keep = ~((i == 0) & (j == k - 1))  # the first and last edges share vertex 0
+    i, j = i[keep], j[keep]
+
+    def orient(p, q, r):
+        return (q[:, 0] - p[:, 0]) * (r[:, 1] - p[:, 1]) - (q[:, 1] - p[:, 1]) * (r[:, 0] - p[:, 0])
+
+    d1 = orient(a[i], b[i], a[j])
+    d2 = orient(a[i], b[i], b[j])
+    d3 = orient(a[j], b[j], a[i])
+    d4 = orient(a[j], b[j], b[i])
+    hit = (((d1 > eps) & (d2 < -eps)) | ((d1 < -eps) & (d2 > eps))) & (
+        ((d3 > eps) & (d4 < -eps)) | ((d3 < -eps) & (d4 > eps))
+    )
+    if not hit.any():
+        return None
+    n = int(np.argmax(hit))
+    return int(i[n]), int(j[n])
 
 
 def infer_region(start, goal, obstacles, margin: float = 5.0, vehicle=None):
@@ -442,6 +529,8 @@ class PlanStatus(enum.Enum):
     OCP_FAILED = "ocp_failed"
     UNSAFE_AFTER_VERIFY = "unsafe_after_verify"
     TIMEOUT = "timeout"
+    # new members go last: tunnelpark_gym encodes a status by its position
+    CLEARANCE_UNMET = "clearance_unmet"
 
 
 @dataclass(frozen=True, eq=False)
@@ -452,6 +541,8 @@ class PlanResult:
     wall seconds. ``failed_stage`` is None on success. ``trajectory`` is the verified optimised
     trajectory (or, with ``stage="coarse"``, the verified coarse trajectory Traj_P).
     ``info`` carries stage details (iterations, tunnel form, number of discs, min clearance...).
+    CLEARANCE_UNMET: the plan could not keep the clearance asked for
+    (``PlannerConfig.clearance``); no trajectory is returned with a smaller margin.
     """
 
     status: PlanStatus
@@ -478,3 +569,13 @@ class PlanResult:
     @property
     def tf(self) -> float | None:
         return None if self.trajectory is None else self.trajectory.duration
+
+    @property
+    def min_clearance(self) -> float | None:
+        """Exact least distance (m) from the car rectangle to any obstacle or the region edge
+        over the returned trajectory, between its nodes too (samples <= ``verify_step`` of
+        travel apart); None when the result carries no trajectory."""
+        v = self.info.get("min_clearance")
+        if v is None or self.trajectory is None:
+            return None
+        return float(v)

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import tunnelpark_gym  # noqa: F401  (registers the ids)
-from planners.kinematics import rollout
 from planners.datatypes import Configuration, Scenario
+from planners.kinematics import rollout
 from planners.vehicle import VehicleParams
 from tunnelpark_gym.env import integrate_control
 

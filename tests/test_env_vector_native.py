@@ -250,3 +250,35 @@ def test_scenes_drawn_ahead_by_a_worker_are_the_single_envs():
         clone.close()
     finally:
         venv.close()
+
+
+@pytest.mark.skipif(not HAVE_NUMBA, reason="numba is not installed")
+@pytest.mark.parametrize(
+    "lidar",
+    [{"n_rays": 64}, {"n_rays": 7}, {"n_rays": 1}, {"n_rays": 0}, {"n_rays": 24, "fov": 2.0}],
+    ids=["64", "7", "1", "0", "fov2"],
+)
+def test_compiled_lidar_and_collision_equal_the_single_envs_on_random_poses(lidar):
+    """The compiled kernel culls edges and rays; the numpy kernel runs the single env's
+    World: on random poses near the goals (many touching or inside obstacles) both agree."""
+    from tunnelpark_gym.vector import kernels
+
+    n = 48
+    families = [FAMILIES[i % len(FAMILIES)] for i in range(n)]
+    fast = TunnelParkVectorEnv(num_envs=n, family=families, kernel="numba", lidar=lidar)
+    slow = TunnelParkVectorEnv(num_envs=n, family=families, kernel="numpy", lidar=lidar)
+    fast.reset(seed=21)
+    slow.reset(seed=21)
+    rng = np.random.default_rng(4)
+    hits = 0
+    for spread in (0.5, 1.5, 3.0, 6.0):
+        state = np.zeros((n, 5))
+        state[:, :2] = fast.goals_pose[:, :2] + rng.normal(0.0, spread, (n, 2))
+        state[:, 2] = rng.uniform(-4.0, 4.0, n)
+        for env in (fast, slow):
+            env.state[:] = state
+            kernels.step_cars(env, env._all, False)
+        np.testing.assert_array_equal(fast.collision, slow.collision)
+        np.testing.assert_allclose(fast.obs, slow.obs, rtol=0, atol=1e-9)
+        hits += int(fast.collision.sum())
+    assert 0 < hits < 4 * n  # both outcomes exercised

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 import shapely
 
-from planners.geometry import ObstacleMap
 from planners.cases import benchmark_dir, list_cases, load_case
 from planners.datatypes import Configuration, Scenario
+from planners.geometry import ObstacleMap
 from planners.vehicle import VehicleParams
 from tunnelpark_gym.world import LidarSpec, World, convex_parts
 

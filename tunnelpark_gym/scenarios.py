@@ -2,7 +2,11 @@
 
 Every family returns a :class:`planners.datatypes.Scenario` (SI units, radians; poses are of the
 rear-axle mid-point P) whose start and goal are collision-free by construction and checked
-with :class:`planners.geometry.ObstacleMap` (exact rectangle, grown by a clearance margin).
+with an exact rectangle test, grown by a clearance margin (the vector env's compiled footprint
+test where numba is installed, else :class:`planners.geometry.ObstacleMap`; both exact).
+A seed gives the same scene whichever runs: the generators are written for speed (whole rows
+of parked cars per array operation, scenarios built without re-validating what they built)
+but draw the same random numbers in the same order and do the same arithmetic.
 
 ========================  ===================================================================
 family                    what is sampled
@@ -123,8 +127,8 @@ def sample_scenario(
     """A scenario of ``family`` drawn with ``rng`` (see the module docstring).
 
     Generated scenarios are valid by construction and checked before they are returned: by
-    default with :class:`planners.geometry.ObstacleMap` (the start and goal footprints, grown
-    by ``START_CLEARANCE`` and ``GOAL_CLEARANCE``, miss everything); ``check`` may replace that
+    default with an exact footprint test (the start and goal footprints, grown by
+    ``START_CLEARANCE`` and ``GOAL_CLEARANCE``, miss everything); ``check`` may replace that
     test by another exact one, ``check(scenario, vehicle) -> bool`` (the env uses its own
     world's footprint test, which it builds anyway). A draw that fails is drawn again.
     """
@@ -203,29 +207,70 @@ def _check_difficulty(d) -> float:
 
 def _valid(scen: Scenario, vehicle: VehicleParams) -> bool:
     """Start and goal footprints, grown by their clearances, miss everything (exact test)."""
-    omap = obstacle_map(scen)
-    frames = np.array([scen.start.pose, scen.goal.pose])
-    extents = np.array([vehicle.body_box(START_CLEARANCE), vehicle.body_box(GOAL_CLEARANCE)])
-    return not bool(omap.rects_collide(frames, extents).any())
+    poses = np.array([scen.start.pose, scen.goal.pose])
+    return not _footprints_collide(scen, poses, vehicle, _CLEARANCES).any()
 
 
-def _rect(cx: float, cy: float, heading: float, length: float, width: float) -> np.ndarray:
-    """Corners (4, 2), counter-clockwise, of a rectangle centred at (cx, cy)."""
-    return _rects(np.array([cx]), np.array([cy]), np.array([heading]), length, width)[0]
+_CLEARANCES = np.array([START_CLEARANCE, GOAL_CLEARANCE])
 
 
-_UNIT_BOX = np.array([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]])
+def _footprints_collide(scen: Scenario, poses: np.ndarray, vehicle: VehicleParams, margins):
+    """Exact: does the car rectangle grown by ``margins`` (a number or one per pose) at each
+    pose (m, 3) of P hit an obstacle or leave the region?
+
+    The vector env's compiled footprint test where numba is there (exact, as
+    :meth:`planners.geometry.ObstacleMap.rects_collide` is, at a fraction of its cost), else
+    that method.
+    """
+    from .vector import kernels  # here: the vector package imports this module
+
+    margins = np.broadcast_to(np.asarray(margins, dtype=float), (len(poses),))
+    if not kernels.HAVE_NUMBA:
+        extents = np.array([vehicle.body_box(m) for m in margins.tolist()])
+        return obstacle_map(scen).rects_collide(poses, extents)
+    from .vector.ahead import scene_arrays
+
+    edges, owner, region = scene_arrays(scen)
+    hl, hw = vehicle.length / 2.0, vehicle.width / 2.0
+    geom = np.array([vehicle.centre_offset, hl, hw, 0.0, 10.0, 0.0, 0.0, 1.0])
+    return kernels.footprint_hits(edges, len(edges), owner, region, geom, poses, margins)
+
+
+_UNIT_X = np.array([[-0.5, 0.5, 0.5, -0.5]])  # the unit box's corners, counter-clockwise
+_UNIT_Y = np.array([[-0.5, -0.5, 0.5, 0.5]])
 
 
 def _rects(cx, cy, heading, length, width) -> np.ndarray:
-    """Corners (m, 4, 2), counter-clockwise, of m rectangles (arguments broadcast to (m,))."""
-    cx, cy, heading, length, width = np.broadcast_arrays(
-        *(np.asarray(v, dtype=float) for v in (cx, cy, heading, length, width))
-    )
-    a = _UNIT_BOX[None, :, 0] * length[:, None]
-    b = _UNIT_BOX[None, :, 1] * width[:, None]
+    """Corners (m, 4, 2), counter-clockwise, of m rectangles (arguments: (m,) arrays)."""
+    a = _UNIT_X * length[:, None]
+    b = _UNIT_Y * width[:, None]
     c, s = np.cos(heading)[:, None], np.sin(heading)[:, None]
-    return np.stack([cx[:, None] + c * a - s * b, cy[:, None] + s * a + c * b], axis=-1)
+    out = np.empty((len(heading), 4, 2))
+    np.subtract(cx[:, None] + c * a, s * b, out=out[..., 0])
+    np.add(cy[:, None] + s * a, c * b, out=out[..., 1])
+    return out
+
+
+_KERB_EXTENT = 22.0  # m: half the length of the parallel family's street
+_KERB = np.array([[[-24.0, -0.5], [24.0, -0.5], [24.0, 0.0], [-24.0, 0.0]]])
+# (1, 4, 2): the kerb along the parallel family's street, 2 m beyond it at either end
+_KERB.setflags(write=False)
+
+
+_ORIGIN = Configuration(0.0, 0.0, 0.0)
+
+
+def _frozen_rects(rows: list[np.ndarray]) -> tuple[np.ndarray, ...]:
+    """The rectangles of ``rows`` (each ``(m_i, 4, 2)``), in order, as read-only arrays."""
+    rects = np.concatenate(rows)
+    rects.setflags(write=False)
+    return tuple(rects)
+
+
+def _scene(start, goal, obstacles, region, name: str) -> Scenario:
+    """A generated scenario: valid by construction, so built without re-validation."""
+    region = (float(region[0]), float(region[1]), float(region[2]), float(region[3]))
+    return Scenario._trusted(start, goal, obstacles, region, name)
 
 
 def _p_from_centre(cx: float, cy: float, heading: float, veh: VehicleParams) -> Configuration:
@@ -259,9 +304,10 @@ def _row_along(
     kerb_y: float,
     max_width: float,
     first_always: bool,
-) -> list[np.ndarray]:
+) -> np.ndarray:
     """Cars parked one behind the other along x, from ``start`` outwards in ``direction``
-    (+1 or -1) while they begin before ``extent``; sides from ``kerb_y`` (+ up to 0.1 m)."""
+    (+1 or -1) while they begin before ``extent``; sides from ``kerb_y`` (+ up to 0.1 m).
+    Corners ``(m, 4, 2)``."""
     n = math.ceil(max(0.0, extent - start) / 4.8) + 1  # 4.8 m: the shortest car plus gap
     length = rng.uniform(4.2, 4.9, n)
     width = np.minimum(rng.uniform(1.75, 1.95, n), max_width)
@@ -273,7 +319,7 @@ def _row_along(
     cx = direction * (edges + length / 2.0)
     cy = kerb_y + width / 2.0 + rng.uniform(0.0, 0.1, n)
     heading = rng.uniform(-0.02, 0.02, n)
-    return list(_rects(cx, cy, heading, length, width)[present])
+    return _rects(cx, cy, heading, length, width)[present]
 
 
 # ------------------------------------------------------------------------ perpendicular
@@ -287,11 +333,11 @@ def _row_of_bays(
     occupancy: float,
     skip_centre: bool,
     lateral_room: float,
-) -> list[np.ndarray]:
+) -> np.ndarray:
     """Parked cars in perpendicular bays centred at x = i * bay_width, i = -n_side..n_side.
 
     Bays open at ``mouth_y`` and extend ``depth`` in direction ``inward`` (+1 or -1 in y). A
-    car may sit up to ``lateral_room`` off its bay's centre line.
+    car may sit up to ``lateral_room`` off its bay's centre line. Corners ``(m, 4, 2)``.
     """
     n = 2 * n_side + 1
     idx = np.arange(-n_side, n_side + 1)
@@ -300,14 +346,13 @@ def _row_of_bays(
         present[n_side] = False
     length = rng.uniform(4.2, 4.9, n)
     width = np.minimum(rng.uniform(1.75, 1.95, n), bay_width - 0.3)
-    room = np.clip((bay_width - width) / 2.0 - 0.05, 0.0, lateral_room)
+    room = np.minimum(np.maximum((bay_width - width) / 2.0 - 0.05, 0.0), lateral_room)
     cx = idx * bay_width + rng.uniform(-1.0, 1.0, n) * room
     slack = np.maximum(0.2, depth - length - 0.15)
     gap = 0.15 + rng.random(n) * (slack - 0.15)
     cy = mouth_y + inward * (depth - gap - length / 2.0)
     heading = math.pi / 2.0 + rng.uniform(-0.03, 0.03, n)
-    rects = _rects(cx, cy, heading, length, width)[present]
-    return list(rects)
+    return _rects(cx, cy, heading, length, width)[present]
 
 
 def _perpendicular(rng: np.random.Generator, d: float, veh: VehicleParams) -> Scenario | None:
@@ -319,13 +364,13 @@ def _perpendicular(rng: np.random.Generator, d: float, veh: VehicleParams) -> Sc
     occ = k["occupancy"].at(d)
     n_side = int(rng.integers(4, 7))
     # neighbours stay clear of the target bay: at most a third of the margin of lateral slop
-    obstacles = _row_of_bays(rng, n_side, bay, depth, 0.0, -1.0, occ, True, margin / 3.0)
+    rows = [_row_of_bays(rng, n_side, bay, depth, 0.0, -1.0, occ, True, margin / 3.0)]
     far_row = rng.random() < 0.5 + 0.4 * d
     top = aisle
     if far_row:
         offset = float(rng.uniform(-bay / 2, bay / 2))
-        for car in _row_of_bays(rng, n_side, bay, depth, aisle, 1.0, occ, False, margin / 2):
-            obstacles.append(car + (offset, 0.0))
+        far = _row_of_bays(rng, n_side, bay, depth, aisle, 1.0, occ, False, margin / 2)
+        rows.append(far + np.array([offset, 0.0]))
         top = aisle + depth
     x_half = (n_side + 0.5) * bay + 1.0
     region = (-x_half, -depth - 0.3, x_half, top + 0.3)
@@ -352,7 +397,7 @@ def _perpendicular(rng: np.random.Generator, d: float, veh: VehicleParams) -> Sc
         veh,
     )
     name = f"perpendicular:{'reverse' if reverse else 'forward'}:bay={bay:.2f}m:aisle={aisle:.2f}m"
-    return Scenario(start, goal, tuple(obstacles), region, name)
+    return _scene(start, goal, _frozen_rects(rows), region, name)
 
 
 # ------------------------------------------------------------------------ parallel
@@ -364,18 +409,17 @@ def _parallel(rng: np.random.Generator, d: float, veh: VehicleParams) -> Scenari
     road = k["road"].at(d) * float(rng.uniform(0.95, 1.05))
     occ = k["occupancy"].at(d)
     # the slot spans x in [-slot/2, slot/2]; the cars bounding it are always there
-    extent = 22.0
-    obstacles = _row_along(rng, slot / 2.0, 1.0, extent, occ, kerb_gap, lane_w - kerb_gap, True)
-    obstacles += _row_along(rng, slot / 2.0, -1.0, extent, occ, kerb_gap, lane_w - kerb_gap, True)
-    kerb = np.array(
-        [[-extent - 2, -0.5], [extent + 2, -0.5], [extent + 2, 0.0], [-extent - 2, 0.0]]
-    )
-    obstacles.append(kerb)
+    extent = _KERB_EXTENT
+    rows = [
+        _row_along(rng, slot / 2.0, 1.0, extent, occ, kerb_gap, lane_w - kerb_gap, True),
+        _row_along(rng, slot / 2.0, -1.0, extent, occ, kerb_gap, lane_w - kerb_gap, True),
+        _KERB,
+    ]
     far = lane_w + road
     top = far
     if rng.random() < 0.5 + 0.4 * d:  # across the road: more parked cars
         x = -extent + float(rng.uniform(0.0, 2.0))
-        obstacles += _row_along(rng, x, 1.0, extent, occ, far + 0.25, 2.0, False)
+        rows.append(_row_along(rng, x, 1.0, extent, occ, far + 0.25, 2.0, False))
         top = far + lane_w
     region = (-extent, -0.5, extent, top + 0.3)
     goal = _p_from_centre(0.0, kerb_gap + veh.width / 2.0 + 0.05, 0.0, veh)
@@ -387,7 +431,7 @@ def _parallel(rng: np.random.Generator, d: float, veh: VehicleParams) -> Scenari
     y_noise = max(0.0, min(0.3, road / 2.0 - veh.width / 2.0 - START_CLEARANCE - 0.3))
     start = _aisle_start(rng, x_range, lane_y, y_noise, 0.0, k["start_heading_noise"].at(d), veh)
     name = f"parallel:slot={slot:.2f}m:road={road:.2f}m"
-    return Scenario(start, goal, tuple(obstacles), region, name)
+    return _scene(start, goal, _frozen_rects(rows), region, name)
 
 
 # ------------------------------------------------------------------------ angled
@@ -411,21 +455,21 @@ def _angled(rng: np.random.Generator, d: float, veh: VehicleParams) -> Scenario 
     present = (rng.random(n) <= occ) & (idx != 0)
     length = rng.uniform(4.2, 4.9, n)
     width = np.minimum(rng.uniform(1.75, 1.95, n), bay - 0.3)
-    room = np.clip((bay - width) / 2.0 - 0.05, 0.0, margin / 3.0)
+    room = np.minimum(np.maximum((bay - width) / 2.0 - 0.05, 0.0), margin / 3.0)
     lat = rng.uniform(-1.0, 1.0, n) * room
     slack = np.maximum(0.2, depth - setback - length - 0.15)  # along the axis
     along = setback + 0.15 + rng.random(n) * (slack - 0.15) + length / 2.0
     cx = idx * pitch + along * ux - lat * uy
     cy = along * uy + lat * ux
     heading = into + rng.uniform(-0.03, 0.03, n)
-    obstacles = list(_rects(cx, cy, heading, length, width)[present])
+    rows = [_rects(cx, cy, heading, length, width)[present]]
     bottom = depth * uy - (bay / 2.0) * math.cos(alpha) - 0.3
     top = aisle
     if rng.random() < 0.5 + 0.4 * d:
         # across the aisle: cars parked along it, bodies in a 2.2 m strip
         start = -n_side * pitch
-        obstacles += _row_along(
-            rng, start, 1.0, n_side * pitch + depth, occ, aisle + 0.2, 2.0, False
+        rows.append(
+            _row_along(rng, start, 1.0, n_side * pitch + depth, occ, aisle + 0.2, 2.0, False)
         )
         top = aisle + 2.2
     x_lo = -(n_side + 0.5) * pitch - 1.0
@@ -442,7 +486,7 @@ def _angled(rng: np.random.Generator, d: float, veh: VehicleParams) -> Scenario 
         rng, x_range, aisle / 2.0, y_noise, 0.0, k["start_heading_noise"].at(d), veh
     )
     name = f"angled:alpha={math.degrees(alpha):.0f}deg:bay={bay:.2f}m:aisle={aisle:.2f}m"
-    return Scenario(start, goal, tuple(obstacles), region, name)
+    return _scene(start, goal, _frozen_rects(rows), region, name)
 
 
 # ------------------------------------------------------------------------ cluttered
@@ -451,11 +495,18 @@ def _convex_polygon(rng: np.random.Generator, cx: float, cy: float, radius: floa
     n = int(rng.integers(3, 7))
     while True:
         ang = np.sort(rng.uniform(0.0, 2.0 * math.pi, n))
-        gaps = np.diff(np.concatenate([ang, ang[:1] + 2.0 * math.pi]))
-        if gaps.max() < math.pi * 0.95:  # keeps the centre inside: a fat polygon
+        a = ang.tolist()
+        widest = max(
+            a[0] + 2.0 * math.pi - a[-1], *(q - p for p, q in zip(a[:-1], a[1:], strict=True))
+        )
+        if widest < math.pi * 0.95:  # keeps the centre inside: a fat polygon
             break
     r = radius * rng.uniform(0.75, 1.0, n)
-    return np.column_stack([cx + r * np.cos(ang), cy + r * np.sin(ang)])
+    poly = np.empty((n, 2))
+    poly[:, 0] = cx + r * np.cos(ang)
+    poly[:, 1] = cy + r * np.sin(ang)
+    poly.setflags(write=False)
+    return poly
 
 
 def _cluttered(rng: np.random.Generator, d: float, veh: VehicleParams) -> Scenario | None:
@@ -464,30 +515,40 @@ def _cluttered(rng: np.random.Generator, d: float, veh: VehicleParams) -> Scenar
     n_obs = int(round(k["obstacles"].at(d)))
     gap = k["gap"].at(d)
     # greedy placement of bounding circles, at least ``gap`` apart and from the region's edge
+    # (candidates are taken in order: each one clear of every circle taken before it)
     circles: list[tuple[float, float, float]] = []
     for _ in range(4):
         radii = rng.uniform(3.0, 5.5, 64)  # extents of 5-10 m, as in the LIOM set
         centres = rng.uniform(-1.0, 1.0, (64, 2)) * (half - radii - gap)[:, None]
-        for (cx, cy), r in zip(centres.tolist(), radii.tolist(), strict=True):
-            for x, y, rr in circles:
-                if (cx - x) ** 2 + (cy - y) ** 2 < (r + rr + gap) ** 2:
-                    break
-            else:
-                circles.append((cx, cy, r))
-                if len(circles) == n_obs:
-                    break
+        cx, cy = centres[:, 0], centres[:, 1]
+        if circles:
+            x, y, rr = (np.array(v)[:, None] for v in zip(*circles, strict=True))
+            free = ~np.any((cx - x) ** 2 + (cy - y) ** 2 < (radii + rr + gap) ** 2, axis=0)
+        else:
+            free = np.ones(64, dtype=bool)
+        idx = np.flatnonzero(free)
+        if len(idx) == 0:
+            continue
+        # among the candidates still free, in order: clash[a, b] = b is too near a
+        fx, fy, fr = cx[idx], cy[idx], radii[idx]
+        clash = (fx - fx[:, None]) ** 2 + (fy - fy[:, None]) ** 2 < (fr + fr[:, None] + gap) ** 2
+        left = np.ones(len(idx), dtype=bool)
+        while len(circles) < n_obs and left.any():
+            a = int(np.argmax(left))
+            circles.append((float(fx[a]), float(fy[a]), float(fr[a])))
+            left[: a + 1] = False
+            left &= ~clash[a]
         if len(circles) == n_obs:
             break
     else:
         return None
-    obstacles = [_convex_polygon(rng, cx, cy, r) for cx, cy, r in circles]
+    obstacles = tuple(_convex_polygon(rng, cx, cy, r) for cx, cy, r in circles)
     region = (-half, -half, half, half)
-    scen0 = Scenario(Configuration(0, 0, 0), Configuration(0, 0, 0), tuple(obstacles), region)
-    omap = obstacle_map(scen0)
+    scen0 = _scene(_ORIGIN, _ORIGIN, obstacles, region, "scenario")
     clearance = max(k["pose_clearance"].at(d), START_CLEARANCE, GOAL_CLEARANCE)
     lim = half - veh.half_diagonal - clearance
     cand = np.column_stack([rng.uniform(-lim, lim, (24, 2)), rng.uniform(-math.pi, math.pi, 24)])
-    ok = np.flatnonzero(~omap.collides(cand, veh, clearance))
+    ok = np.flatnonzero(~_footprints_collide(scen0, cand, veh, clearance))
     if len(ok) < 2:
         return None
     start = cand[ok[0]]
@@ -496,7 +557,7 @@ def _cluttered(rng: np.random.Generator, d: float, veh: VehicleParams) -> Scenar
         return None
     goal = cand[far[0]]
     name = f"cluttered:obstacles={n_obs}"
-    return Scenario(Configuration(*start), Configuration(*goal), tuple(obstacles), region, name)
+    return _scene(Configuration(*start), Configuration(*goal), obstacles, region, name)
 
 
 # family -> (generator, whether the generator already ran the exact clearance check)

@@ -3,7 +3,7 @@
 Two interchangeable backends answer the same two questions for a pose (x, y, theta) of the
 car's reference point P (the rear-axle mid-point):
 
-* ``"numpy"`` (the default, several times faster): exact, vectorised ray-versus-edge and
+* ``"numpy"`` (the default, and the faster): exact, vectorised ray-versus-edge and
   segment-versus-rectangle tests on edge arrays precomputed once per scenario;
 * ``"pymunk"``: a :class:`pymunk.Space` per scenario with every obstacle as static convex
   shapes (non-convex polygons are cut by shapely's constrained Delaunay triangulation), the
@@ -46,6 +46,8 @@ obstacle through a facing edge inside R, which either ends in R or cuts off a co
 centre itself is not in free space (only possible once a collision has already happened) the
 car collides by definition. The tests compare all of this with
 :class:`planners.geometry.ObstacleMap` on random layouts and the public cases.
+
+(A little over 600 lines: one class whose two backends share its precomputed edges.)
 """
 
 from __future__ import annotations
@@ -572,6 +574,19 @@ def oriented_edges(scenario: Scenario) -> tuple[np.ndarray, np.ndarray, np.ndarr
     x0, y0, x1, y1 = scenario.region
     polys = list(scenario.obstacles)
     wall = np.array([[x0, y0], [x0, y1], [x1, y1], [x1, y0]], dtype=float)
+    if polys and all(len(p) == len(polys[0]) for p in polys):  # as the generators' rectangles
+        ring = np.array(polys, dtype=float)  # the same edges, in fewer array operations
+        m, k = ring.shape[:2]
+        nxt = ring[:, _ring_next(k)]
+        rel, rel_n = ring - ring[:, :1], nxt - ring[:, :1]
+        cross = rel[..., 0] * rel_n[..., 1] - rel[..., 1] * rel_n[..., 0]
+        flip = np.add.reduce(cross, axis=1) < 0
+        if flip.any():
+            ring, nxt = ring.copy(), nxt.copy()
+            ring[flip], nxt[flip] = nxt[flip], ring[flip]
+        p0 = np.concatenate([ring.reshape(m * k, 2), wall])
+        p1 = np.concatenate([nxt.reshape(m * k, 2), wall[_ring_next(4)]])
+        return p0, p1, np.repeat(np.arange(m + 1), [k] * m + [4])
     rings = polys + [wall]
     verts = np.concatenate(rings)
     sizes = np.array([len(r) for r in rings])
@@ -586,6 +601,11 @@ def oriented_edges(scenario: Scenario) -> tuple[np.ndarray, np.ndarray, np.ndarr
     p0 = np.where(flip[:, None], verts[nxt], verts)
     p1 = np.where(flip[:, None], verts, verts[nxt])
     return p0, p1, owner
+
+
+@functools.lru_cache(maxsize=64)
+def _ring_next(k: int) -> np.ndarray:
+    return np.roll(np.arange(k), -1)  # the next vertex of each vertex of a k-gon
 
 
 def _point_in_polygon(px: float, py: float, poly: np.ndarray) -> bool:

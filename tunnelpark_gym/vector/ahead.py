@@ -1,8 +1,8 @@
 """Scenes drawn ahead for the vector env, in worker processes, exactly as a reset draws them.
 
 A reset draws its scenario from its sub-env's generator (``sample_scenario(family, rng, ...)``
-with the exact start/goal check), 1-3 ms of Python per scene: at hundreds of cars that is most
-of the batch's time. :class:`SceneAhead` moves the draws to ``workers`` processes: for every
+with the exact start/goal check), Python code that at hundreds of cars is much of the batch's
+time. :class:`SceneAhead` moves the draws to ``workers`` processes: for every
 sub-env it keeps a queue of the *next* scenes of that sub-env's own generator stream (the
 worker gets the generator's state, draws ``chunk`` scenes in order and returns them with the
 generator's state after each), so the scenes an autoreset pops are the ones a separate
@@ -27,11 +27,28 @@ __all__ = ["SceneAhead", "scene_arrays", "valid_scene"]
 
 
 def scene_arrays(scen):
-    """Edges (E, 4) [p0x, p0y, p1x, p1y], owners (E,) (-1: the region) and the region (4,)."""
+    """Edges (E, 4) [p0x, p0y, p1x, p1y], owners (E,) (-1: the region) and the region (4,).
+
+    The last few are kept by the identity of the obstacle tuple and the region (a generator
+    that tests poses against its obstacles first asks for the same arrays again): callers
+    must not write to them.
+    """
+    key = id(scen.obstacles)
+    hit = _ARRAYS.get(key)
+    if hit is not None and hit[0] is scen.obstacles and hit[1] == scen.region:
+        return hit[2]
     p0, p1, owner = oriented_edges(scen)
     owner = np.where(owner == len(scen.obstacles), -1, owner)
     edges = np.ascontiguousarray(np.concatenate([p0, p1], axis=1))
-    return edges, owner, np.array(scen.region, dtype=float)
+    arrays = (edges, owner, np.array(scen.region, dtype=float))
+    if len(_ARRAYS) >= _ARRAYS_KEPT:
+        _ARRAYS.pop(next(iter(_ARRAYS)))
+    _ARRAYS[key] = (scen.obstacles, scen.region, arrays)
+    return arrays
+
+
+_ARRAYS: dict[int, tuple] = {}  # id(obstacles) -> (obstacles, region, scene_arrays)
+_ARRAYS_KEPT = 8
 
 
 def valid_scene(scen, vehicle, kernel: str, geom, lidar):
@@ -79,6 +96,7 @@ class SceneAhead:
         self._pool: ProcessPoolExecutor | None = None
         self._queues: dict[int, deque] = {}
         self._pending: dict[int, Future] = {}
+        self._stale: dict[int, int] = {}  # scenes of a pending job the caller drew itself
 
     def refill(self, i: int, job: tuple, after) -> None:
         """Ask for sub-env i's next scenes if its queue runs low; ``job`` = (family,
@@ -95,8 +113,8 @@ class SceneAhead:
 
     def pop(self, i: int):
         """Sub-env i's next scene ``(scenario, built, state after)``, or None when none is
-        ready (then the caller draws it itself, and a job still coming for it is dropped:
-        it started from the same generator position)."""
+        ready (then the caller draws it itself, and the first scene of the job still coming
+        for it, the same one, is dropped when the job arrives)."""
         q = self._queues.get(i)
         fut = self._pending.get(i)
         if fut is not None and fut.done():
@@ -113,12 +131,11 @@ class SceneAhead:
                 self.workers = 0
                 return None
             q = self._queues.setdefault(i, deque())
-            q.extend(scenes)
+            q.extend(scenes[self._stale.pop(i, 0) :])
         if q:
             return q.popleft()
         if fut is not None and not fut.done():
-            fut.cancel()
-            del self._pending[i]
+            self._stale[i] = self._stale.get(i, 0) + 1
         return None
 
     def drop(self) -> None:
@@ -127,9 +144,11 @@ class SceneAhead:
             fut.cancel()
         self._pending.clear()
         self._queues.clear()
+        self._stale.clear()
 
     def close(self) -> None:
         self.drop()
         if self._pool is not None:
-            self._pool.shutdown(wait=False, cancel_futures=True)
+            # wait for the job a worker is on (milliseconds), so that no worker outlives close
+            self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None

@@ -126,9 +126,12 @@ class TunnelParkVectorEnv(gym.vector.VectorEnv):
         )  # fmt: skip
         probe = World(_probe_scenario(), veh, t.lidar_spec)
         lidar = t.lidar_spec
+        n_rays = lidar.n_rays
+        step = 2.0 * math.pi / max(n_rays, 1)
         self.geom = np.array(
-            [veh.centre_offset, probe.half_length, probe.half_width, probe._reach, lidar.range]
-        )
+            [veh.centre_offset, probe.half_length, probe.half_width, probe._reach, lidar.range,
+             1.0 if lidar.full_circle else 0.0, -math.pi, step]
+        )  # fmt: skip
         hl, hw = probe.half_length, probe.half_width
         corners = np.array([[hl, hw], [hl, -hw], [-hl, -hw], [-hl, hw]])
         corners /= np.hypot(corners[:, 0], corners[:, 1])[:, None]
@@ -169,7 +172,7 @@ class TunnelParkVectorEnv(gym.vector.VectorEnv):
     @property
     def scenarios(self) -> list[Scenario]:
         """The current scenario of every sub-env (after ``reset``)."""
-        if any(s is None for s in self._scenarios):
+        if None in self._scenarios:
             raise gym.error.ResetNeeded("call reset() before reading the scenarios")
         return list(self._scenarios)
 
@@ -332,7 +335,7 @@ class TunnelParkVectorEnv(gym.vector.VectorEnv):
 
     # ------------------------------------------------------------------ step
     def step(self, actions):
-        if any(s is None for s in self._scenarios):
+        if None in self._scenarios:
             raise gym.error.ResetNeeded("call reset() before step()")
         n = self.num_envs
         a = np.asarray(actions, dtype=float)

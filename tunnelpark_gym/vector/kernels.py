@@ -24,6 +24,17 @@ space, the rectangle overlaps an obstacle if and only if an end point of a facin
 in it or a ray to one of its four corners hits an edge inside it; a centre outside the region
 or inside an obstacle (crossing-number test) collides by definition. The same test with the
 rectangle grown by a margin checks a scenario's start and goal (:func:`footprint_hits`).
+
+What each car skips, without changing a bit of the result:
+
+* an edge farther from the centre than the reach (half diagonal + range, widened by
+  ``_CULL_MARGIN``): no ray's hit on it can be nearer than the range, nor inside the body;
+* the end-point and corner-ray tests of an edge outside the body's bounding circle;
+* rays outside a facing edge's wedge: a ray can only hit the edge between the directions of
+  b and a (counter-clockwise from b, less than pi wide); with a full-circle lidar the rays in
+  that wedge are found from the two directions' angles (:func:`_rough_angle`, within
+  ``_ROUGH_ANGLE_ERROR``), widened by ``spare`` rays on either side, and only those get the
+  exact hit test above. A partial field of view tests every ray.
 """
 
 from __future__ import annotations
@@ -51,13 +62,37 @@ def _load_numba():
 
 _numba = _load_numba()
 HAVE_NUMBA = _numba is not None
+_CULL_MARGIN = 1e-6  # m: culling distances are widened by this (no rounding can matter)
+_ROUGH_ANGLE_ERROR = 0.01  # rad: a bound on the error of _rough_angle (about 0.004)
+
+
+def _rough_angle(y, x):
+    """``atan2(y, x)`` within ``_ROUGH_ANGLE_ERROR`` rad (a wedge's ray range; the hit test
+    itself stays exact), several times cheaper than ``math.atan2``."""
+    ay = abs(y)
+    ax = abs(x)
+    if ax >= ay:
+        if ax == 0.0:
+            return 0.0
+        z = ay / ax
+        a = z * (0.25 * math.pi + 0.273 * (1.0 - z))
+    else:
+        z = ax / ay
+        a = 0.5 * math.pi - z * (0.25 * math.pi + 0.273 * (1.0 - z))
+    if x < 0.0:
+        a = math.pi - a
+    return -a if y < 0.0 else a
 
 
 def _sense_car(x, y, th, edges, n_edges, owner, region, geom, dirs, best):
     """Collision flag of one car; ``best[k]`` gets range / (nearest hit distance) of ray k
     (0 where nothing is hit). ``geom`` = [centre offset, half length, half width, reach,
-    range]; ``dirs`` (R + 4, 2) are body-frame ray directions, the last four at the corners."""
+    range, full circle (1.0 or 0.0), angle of ray 0, angle between rays]; ``dirs`` (R + 4, 2)
+    are body-frame ray directions, the last four at the corners. The culling below only
+    skips tests that cannot change the result (see the module docstring)."""
     off, hl, hw, reach, rng = geom[0], geom[1], geom[2], geom[3], geom[4]
+    full, ang0, step = geom[5] > 0.5, geom[6], geom[7]
+    spare = 1 + int(_ROUGH_ANGLE_ERROR / step)  # rays tested beyond either end of a wedge
     c = math.cos(th)
     s = math.sin(th)
     cx = x + off * c
@@ -81,9 +116,14 @@ def _sense_car(x, y, th, edges, n_edges, owner, region, geom, dirs, best):
                     inside = not inside
         free = not inside
     n_dirs = dirs.shape[0]
+    n_rays = n_dirs - 4
     for k in range(n_dirs):
         best[k] = 0.0
     end_in_body = False
+    body_r = math.sqrt(hl * hl + hw * hw) + _CULL_MARGIN  # bounding circle of the body
+    body_r2 = body_r * body_r
+    reach_r = reach + _CULL_MARGIN
+    reach2 = reach_r * reach_r
     for j in range(n_edges):
         dx0 = edges[j, 0] - cx
         dy0 = edges[j, 1] - cy
@@ -102,10 +142,49 @@ def _sense_car(x, y, th, edges, n_edges, owner, region, geom, dirs, best):
         val = a_x * ey - a_y * ex
         if not val < 0.0:
             continue
-        if (abs(a_x) <= hl and abs(a_y) <= hw) or (abs(b_x) <= hl and abs(b_y) <= hw):
-            end_in_body = True
+        # squared distance from the centre to the edge: beyond reach nothing can change
+        ee = ex * ex + ey * ey
+        t = -(a_x * ex + a_y * ey) / ee if ee > 0.0 else 0.0
+        t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
+        px = a_x + t * ex
+        py = a_y + t * ey
+        d2 = px * px + py * py
+        if d2 > reach2:
+            continue
         inv = rng / val
-        for k in range(n_dirs):
+        if d2 <= body_r2:  # only an edge this near can touch the body or hit a corner ray
+            if (abs(a_x) <= hl and abs(a_y) <= hw) or (abs(b_x) <= hl and abs(b_y) <= hw):
+                end_in_body = True
+            for k in range(n_rays, n_dirs):
+                ux = dirs[k, 0]
+                uy = dirs[k, 1]
+                q = (ux * ey - uy * ex) * inv
+                hit = (a_x * uy - a_y * ux <= 0.0) & (b_x * uy - b_y * ux >= 0.0)
+                q = q if hit else 0.0
+                best[k] = q if q > best[k] else best[k]
+        if n_rays == 0:
+            continue
+        if full:
+            # the rays that can hit this edge lie in the wedge from b counter-clockwise to a
+            # (less than pi wide for a facing edge); test those, one more on either side
+            phi_b = _rough_angle_jit(b_y, b_x)
+            phi_a = _rough_angle_jit(a_y, a_x)
+            if phi_a < phi_b:
+                phi_a += 2.0 * math.pi
+            k0 = int(math.floor((phi_b - ang0) / step)) - spare
+            k1 = int(math.floor((phi_a - ang0) / step)) + spare
+            count = k1 - k0 + 1
+            if count > n_rays:
+                count = n_rays
+        else:
+            k0 = 0
+            count = n_rays
+        for kk in range(count):
+            k = k0 + kk  # in [-spare, 2 n_rays - 1]: one wrap at most (no integer division)
+            if k < 0:
+                k += n_rays
+            elif k >= n_rays:
+                k -= n_rays
             ux = dirs[k, 0]
             uy = dirs[k, 1]
             q = (ux * ey - uy * ex) * inv
@@ -177,6 +256,7 @@ def _footprint_hits_numba(poses, margins, edges, n_edges, owner, region, geom):
 
 if HAVE_NUMBA:
     try:
+        _rough_angle_jit = _numba.njit(cache=True)(_rough_angle)
         _integrate_jit = _numba.njit(cache=True)(_integrate)
         _observe_jit = _numba.njit(cache=True)(observe)
         _sense_car_jit = _numba.njit(cache=True)(_sense_car)
@@ -190,7 +270,7 @@ if HAVE_NUMBA:
             0,
             np.zeros(1, np.int64),
             np.array([-1.0, -1.0, 1.0, 1.0]),
-            np.array([0.0, 0.1, 0.1, 1.0, 1.0]),
+            np.array([0.0, 0.1, 0.1, 1.0, 1.0, 0.0, 0.0, 1.0]),
         )  # fmt: skip  (compiles now: a failure falls back to numpy below)
     except Exception as exc:  # noqa: BLE001  (no C toolchain, an unsupported numpy, ...)
         import warnings
