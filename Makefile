@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 OUT ?= out
 
-.PHONY: all install demo test test-slow bench bench-coarse bench-full bench-full-paper bench-full-tpcap bench-full-compare bench-full-paper-form bench-env bench-env-highway bench-expert report lint format clean
+.PHONY: all install demo test test-slow bench bench-coarse bench-full bench-full-paper bench-full-tpcap bench-full-compare bench-full-paper-form bench-lot bench-frames bench-cold bench-env bench-env-highway bench-expert report lint format clean
 
 all: test
 
@@ -30,7 +30,7 @@ test: $(STAMP)
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -q -m slow; rc=$$?; if [ $$rc -eq 5 ]; then echo "no tests selected"; exit 0; fi; exit $$rc
 
-bench: bench-coarse bench-full bench-env bench-expert
+bench: bench-coarse bench-full bench-lot bench-frames bench-cold bench-env bench-expert
 
 bench-coarse: $(STAMP)
 	$(BIN)/python -m experiments.benchmark $(CASES) --stage coarse --out $(OUT)/bench-coarse --overwrite
@@ -52,6 +52,18 @@ bench-full-compare: $(STAMP)
 
 bench-full-paper-form: $(STAMP)
 	$(BIN)/python -m experiments.benchmark $(CASES) --stage full --form paper --figures 0 --out $(OUT)/bench-full-paper-form --overwrite
+
+# the generated parking lots (planners/data/lot: 120 scenes, 20-100 parked cars each)
+bench-lot: $(STAMP)
+	$(BIN)/python -m experiments.benchmark --cases planners/data/lot --stage full --figures 0 --out $(OUT)/bench-lot --overwrite
+
+# frame invariance: every public case as given and in 3 seeded rigid transforms
+bench-frames: $(STAMP)
+	$(BIN)/python -m experiments.benchmark $(CASES) --stage full --transforms 3 --transform-seed 0 --figures 0 --out $(OUT)/bench-frames --overwrite
+
+# as a user meets it: one `python -m planners plan` process per case
+bench-cold: $(STAMP)
+	$(BIN)/python -m experiments.benchmark $(CASES) --cases planners/data/lot --stage full --cold --figures 0 --out $(OUT)/bench-cold --overwrite
 
 bench-env: $(STAMP)
 	$(BIN)/python -m experiments.bench_env

@@ -1,8 +1,14 @@
-"""Command line: ``python -m planners plan CASE.csv [options]``.
+"""Command line: ``python -m planners plan CASE.csv [options]`` and ``python -m planners lot``.
 
-Plans one TPCAP-format case and prints a summary (one JSON object with ``--json``). Exit status
-0 when the planner ran (whether it found a trajectory or reported a failure status), 2 with a
-one-line message on stderr for unusable input (missing or malformed file, bad options).
+``plan`` plans one TPCAP-format case and prints a summary (one JSON object with ``--json``).
+Exit status 0 when the planner ran (whether it found a trajectory or reported a failure
+status), 2 with a one-line message on stderr for unusable input (missing or malformed file,
+bad options).
+
+``lot --out DIR [--count N] [--seed S] [--check]`` writes the fixed-seed ``lot`` scene set
+(:func:`planners.scenes.write_lot_set`; the shipped ``planners/data/lot`` is ``--count 120
+--seed 2026``); ``--check`` then plans every case and exits 1 unless each one passes the
+exact check.
 """
 
 from __future__ import annotations
@@ -24,6 +30,16 @@ def _positive(text: str) -> float:
         raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
     if not v > 0 or v != v or v == float("inf"):
         raise argparse.ArgumentTypeError(f"must be a finite positive number, got {text!r}")
+    return v
+
+
+def _non_negative(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (v >= 0 and v != float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text!r}")
     return v
 
 
@@ -57,7 +73,55 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--time-budget", type=_positive, default=None, help="wall-clock limit of the plan (s)"
     )
+    p.add_argument(
+        "--clearance",
+        type=_non_negative,
+        default=0.0,
+        metavar="M",
+        help="keep at least M metres from every obstacle (the car rectangle grown by M under "
+        "the exact check), or report the status clearance_unmet (default 0)",
+    )
+    lot = sub.add_parser(
+        "lot",
+        help="write the fixed-seed set of parking-lot scenes (TPCAP CSVs)",
+        description="Write Lot_1.csv .. Lot_N.csv drawn by planners.scenes.lot_scenario; the "
+        "same seed gives the same files.",
+    )
+    lot.add_argument("--out", type=Path, required=True, help="folder to write the cases to")
+    lot.add_argument("--count", type=int, default=None, help="number of cases (default 120)")
+    lot.add_argument("--seed", type=int, default=None, help="seed of the set (default 2026)")
+    lot.add_argument("--overwrite", action="store_true", help="replace existing case files")
+    lot.add_argument(
+        "--check", action="store_true", help="plan each case (full stage) and verify it"
+    )
     return ap
+
+
+def _lot(args) -> int:
+    from .geometry import obstacle_map, verify_trajectory
+    from .scenes import LOT_COUNT, LOT_SEED, write_lot_set
+
+    count = LOT_COUNT if args.count is None else args.count
+    seed = LOT_SEED if args.seed is None else args.seed
+    if count < 1:
+        return _fail(f"--count must be >= 1, got {count}")
+    try:
+        files = write_lot_set(args.out, count, seed, overwrite=args.overwrite)
+    except FileExistsError as exc:
+        return _fail(str(exc))
+    print(f"wrote {len(files)} cases to {args.out} (seed {seed})")
+    if not args.check:
+        return 0
+    bad = 0
+    vehicle = preset("paper")
+    for f in files:
+        scen = load_case(f)
+        res = plan(scen, vehicle, stage="full")
+        ok = res.success and verify_trajectory(res.trajectory, obstacle_map(scen), vehicle).ok
+        bad += not ok
+        print(f"{f.name}: {res.status.value}{'' if ok else ' FAILED'} {res.times['total']:.2f} s")
+    print(f"{len(files) - bad}/{len(files)} planned and verified")
+    return 0 if bad == 0 else 1
 
 
 def _fail(msg: str) -> int:
@@ -67,6 +131,8 @@ def _fail(msg: str) -> int:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    if args.command == "lot":
+        return _lot(args)
     if args.command != "plan":  # pragma: no cover - argparse enforces the choice
         return _fail(f"unknown command {args.command!r}")
     if args.out is not None and args.out.exists() and not args.overwrite:
@@ -80,7 +146,11 @@ def main(argv=None) -> int:
     vehicle = preset(args.preset)
     try:
         result = plan(
-            scenario, vehicle, PlannerConfig(), stage=args.stage, time_budget=args.time_budget
+            scenario,
+            vehicle,
+            PlannerConfig(clearance=args.clearance),
+            stage=args.stage,
+            time_budget=args.time_budget,
         )
     except ValueError as exc:  # e.g. the full stage without its module
         return _fail(str(exc))

@@ -23,6 +23,7 @@ import numpy as np
 from .cases import load_case
 from .datatypes import Configuration, Scenario
 from .pipeline import STAGES, PlannerConfig, plan
+from .validation import check_number
 from .vehicle import PRESETS, preset
 
 __all__ = [
@@ -113,7 +114,8 @@ class BenchSettings:
     ``stage``: "coarse" or "full"; ``preset``: vehicle limits ("paper" = Table I, "tpcap");
     ``time_budget`` (s): per case; ``form`` (full stage): "footprint", "mixed" or "paper"
     (:meth:`planners.tunnel_stage.OptimiserConfig.paper`); ``compare``: None or "full-ocp"
-    (full stage only); ``full_time_limit`` (s): wall-clock limit of each full-OCP solve.
+    (full stage only); ``full_time_limit`` (s): wall-clock limit of each full-OCP solve;
+    ``clearance`` (m): :attr:`PlannerConfig.clearance` of every plan.
     """
 
     stage: str = "coarse"
@@ -122,6 +124,7 @@ class BenchSettings:
     form: str = "footprint"
     compare: str | None = None
     full_time_limit: float = 60.0
+    clearance: float = 0.0
 
     def __post_init__(self) -> None:
         if self.stage not in STAGES:
@@ -142,6 +145,7 @@ class BenchSettings:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"BenchSettings.{name} must be a positive number, got {v!r}")
+        check_number("BenchSettings", "clearance", self.clearance, lo=0.0)
 
     def optimiser(self):
         """The :class:`~planners.tunnel_stage.OptimiserConfig` of the full stage (imports
@@ -151,7 +155,10 @@ class BenchSettings:
         return OptimiserConfig.paper() if self.form == "paper" else OptimiserConfig(form=self.form)
 
     def planner(self) -> PlannerConfig:
-        return PlannerConfig(optimiser=self.optimiser() if self.stage == "full" else None)
+        return PlannerConfig(
+            optimiser=self.optimiser() if self.stage == "full" else None,
+            clearance=self.clearance,
+        )
 
 
 @dataclass(frozen=True)
@@ -304,10 +311,12 @@ def worker_init(settings: BenchSettings, compile: bool = False) -> None:
     warm_up(settings, compile)
 
 
-def columns(settings: BenchSettings) -> list[str]:
+def columns(settings: BenchSettings, extra: tuple[str, ...] = ()) -> list[str]:
+    """The CSV's columns; ``extra`` (e.g. ``t_process`` of a cold run) follow the times."""
     return (
         ["folder", "case", "status", "success", "failed_stage", "tf"]
         + [f"t_{k}" for k in STAGE_TIMES[settings.stage]]
+        + list(extra)
         + list(STAGE_COLUMNS[settings.stage])
         + (list(COMPARE_COLUMNS) if settings.compare else [])
         + ["message"]
@@ -322,11 +331,13 @@ def _fmt(v) -> str:
     return str(v)
 
 
-def write_csv(rows: list[CaseRow], settings: BenchSettings | str, path: Path) -> None:
+def write_csv(
+    rows: list[CaseRow], settings: BenchSettings | str, path: Path, extra: tuple[str, ...] = ()
+) -> None:
     """The per-case CSV (``settings`` may be a stage name, for the coarse columns)."""
     if isinstance(settings, str):
         settings = BenchSettings(stage=settings)
-    cols = columns(settings)
+    cols = columns(settings, extra)
     with path.open("w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
         w.writerow(cols)

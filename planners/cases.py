@@ -39,7 +39,7 @@ TRAJECTORY_HEADER = ("t", "x", "y", "theta", "v", "phi", "a", "omega")
 _DATA = Path(__file__).resolve().parent / "data"
 
 #: the benchmark sets shipped in ``planners/data/`` (package data of the wheel)
-SHIPPED_SETS = ("tpcap", "liom115")
+SHIPPED_SETS = ("tpcap", "liom115", "lot")
 
 
 class MissingCasesError(FileNotFoundError, ValueError):

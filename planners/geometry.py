@@ -407,7 +407,30 @@ def verify_trajectory(
     reach = float(np.hypot(vehicle.wheelbase + vehicle.front_hang, vehicle.width / 2.0))
     reach = max(reach, float(np.hypot(vehicle.rear_hang, vehicle.width / 2.0)))
     times, poses = traj.densified_poses(max_step, reach)
-    clear, hit = omap.rects_clearance_and_collide(poses, np.array(vehicle.body_box()))
+    box = np.array(vehicle.body_box())
+    n = len(poses)
+    # Every _VERIFY_STRIDE-th sample first: no body point moves more than max_step from one
+    # sample to the next, so the clearance (1-Lipschitz in that motion) of a sample j steps
+    # from a first-pass one is at least that one's minus j * max_step. Only the samples whose
+    # bound does not rule them out (as the minimum, or as a collision) are checked; the
+    # result is the one of checking every sample.
+    coarse = np.unique(np.append(np.arange(0, n, _VERIFY_STRIDE), n - 1))
+    c_clear, c_hit = omap.rects_clearance_and_collide(poses[coarse], box)
+    clear = np.full(n, np.inf)
+    hit = np.zeros(n, dtype=bool)
+    clear[coarse] = c_clear
+    hit[coarse] = c_hit
+    if len(coarse) < n:
+        i = np.arange(n)
+        j = np.clip(np.searchsorted(coarse, i, side="right") - 1, 0, len(coarse) - 1)
+        j1 = np.minimum(j + 1, len(coarse) - 1)
+        lb = np.maximum(
+            c_clear[j] - (i - coarse[j]) * max_step, c_clear[j1] - (coarse[j1] - i) * max_step
+        )
+        best = float(c_clear.min())
+        todo = np.nonzero((lb <= best) & np.isinf(clear))[0]
+        if len(todo):
+            clear[todo], hit[todo] = omap.rects_clearance_and_collide(poses[todo], box)
     k_worst = int(np.argmin(clear))
     first = float(times[np.argmax(hit)]) if np.any(hit) else None
     min_c = float(clear[k_worst])
@@ -418,3 +441,6 @@ def verify_trajectory(
         first_collision_time=first,
         worst_time=float(times[k_worst]),
     )
+
+
+_VERIFY_STRIDE = 8  # the first pass of verify_trajectory checks every this many samples

@@ -96,8 +96,6 @@ def check_choice(owner: str, name: str, value: Any, choices: Collection) -> Any:
 def check_type(owner: str, name: str, value: Any, kind: type | tuple[type, ...]) -> Any:
     """``value`` if it is an instance of ``kind``."""
     if not isinstance(value, kind):
-        names = (
-            " or ".join(k.__name__ for k in kind) if isinstance(kind, tuple) else kind.__name__
-        )
+        names = " or ".join(k.__name__ for k in kind) if isinstance(kind, tuple) else kind.__name__
         raise ValueError(f"{owner}.{name} must be a {names}, got {value!r}")
     return value

@@ -64,6 +64,20 @@ class VehicleParams:
         """A copy with some fields changed (validated)."""
         return replace(self, **changes)
 
+    def grown(self, margin: float) -> VehicleParams:
+        """The same car with its body rectangle grown by ``margin`` (m) on every side: the
+        kinematics (wheelbase, limits) are unchanged, so a trajectory that keeps the grown
+        rectangle clear of the obstacles keeps the real one ``margin`` away from them."""
+        m = check_number("VehicleParams.grown", "margin", margin, lo=0.0)
+        if m == 0.0:
+            return self
+        return replace(
+            self,
+            front_hang=self.front_hang + m,
+            rear_hang=self.rear_hang + m,
+            width=self.width + 2.0 * m,
+        )
+
     # ----------------------------------------------------------- derived values
     @property
     def length(self) -> float:

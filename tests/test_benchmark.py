@@ -9,8 +9,8 @@ import pytest
 from experiments import benchmark as bm
 from experiments.benchmark import BenchSettings, CaseRow, main, summarise
 from planners.cases import load_case, write_case
-from planners.tunnel_stage import tpcap_cost
 from planners.datatypes import Scenario
+from planners.tunnel_stage import tpcap_cost
 
 
 def box(x0, y0, x1, y1):
@@ -241,3 +241,22 @@ def test_summary_gaps_are_split_by_verified_full_ocp_solutions():
     assert "| full OCP verified | 2 | 0.1600 | 0.3000 | +5.00 % | +0.50 % | +2.00 % | 2/2 |" in text
     assert "| full OCP verified, >= 10 obstacles | 1 | 0.0200 |" in text
     assert "passing the exact check between nodes: 2." in text
+
+
+def test_transforms_cold_and_clearance_modes(case_dir, tmp_path, capsys):
+    out = tmp_path / "frames"
+    args = ["--cases", str(case_dir), "--limit", "1", "--transforms", "2", "--out", str(out)]
+    assert main([*args, "--clearance", "0.05"]) == 0
+    text = (out / "summary.md").read_text()
+    assert "## Frame invariance" in text and "## Time by stage" in text
+    rows = list(csv.DictReader((out / "results.csv").open()))
+    assert [r["case"].count("~t") for r in rows] == [0, 1, 1]
+    assert all(r["success"] == "True" and float(r["min_clearance"]) >= 0.05 for r in rows)
+    assert len(list((out / "transformed").rglob("*.csv"))) == 2
+    cold = tmp_path / "cold"
+    assert main(["--cases", str(case_dir), "--limit", "1", "--cold", "--out", str(cold)]) == 0
+    rows = list(csv.DictReader((cold / "results.csv").open()))
+    assert float(rows[0]["t_process"]) >= float(rows[0]["t_total"]) > 0
+    assert "one process per case" in (cold / "summary.md").read_text()
+    assert main([*args[:-1], str(tmp_path / "x"), "--transforms", "-1"]) == 2
+    assert "--transforms" in capsys.readouterr().err

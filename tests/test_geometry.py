@@ -8,9 +8,9 @@ import shapely
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planners.geometry import ObstacleMap, car_corners, disc_centres, verify_trajectory
 from planners.cases import load_case
 from planners.datatypes import Configuration, Scenario, Trajectory
+from planners.geometry import ObstacleMap, car_corners, disc_centres, verify_trajectory
 from planners.vehicle import VehicleParams
 
 VEH = VehicleParams()
@@ -156,3 +156,35 @@ def test_verify_catches_collision_between_nodes():
     # the closest approach is at the end: front bumper at -0.5 + 3.76 = 3.26, wall at 4.5
     assert rep2.ok and rep2.min_clearance == pytest.approx(4.5 - 3.26, abs=1e-9)
     assert rep2.worst_time == pytest.approx(1.0)
+
+
+def test_verify_trajectory_two_passes_match_checking_every_sample():
+    """The strided first pass of verify_trajectory and its refinement give exactly the result
+    of checking every sample."""
+    from planners.cases import benchmark_dir, load_case
+    from planners.pipeline import plan
+
+    veh = VehicleParams()
+    for name in ("tpcap/Case1", "liom115/CaseNo_5"):
+        folder, case = name.split("/")
+        scen = load_case(benchmark_dir(folder) / f"{case}.csv")
+        res = plan(scen, veh, stage="coarse")
+        assert res.success
+        om = ObstacleMap(scen)
+        reach = max(
+            np.hypot(veh.wheelbase + veh.front_hang, veh.width / 2),
+            np.hypot(veh.rear_hang, veh.width / 2),
+        )
+        # a trajectory pushed into an obstacle too: the collisions must be found as well
+        moved = res.trajectory.shifted(0.0, 0.4)
+        for traj in (res.trajectory, moved):
+            times, poses = traj.densified_poses(0.02, reach)
+            clear, hit = om.rects_clearance_and_collide(poses, np.array(veh.body_box()))
+            rep = verify_trajectory(traj, om, veh)
+            assert rep.min_clearance == float(clear.min())
+            assert rep.worst_time == float(times[np.argmin(clear)])
+            assert rep.n_samples == len(times)
+            if hit.any():
+                assert rep.first_collision_time == float(times[np.argmax(hit)])
+            else:
+                assert rep.first_collision_time is None

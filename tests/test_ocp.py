@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from planners.datatypes import Configuration, PlanStatus, Trajectory, Tunnel
 from planners.geometry import rect_corners
 from planners.kinematics import bound_violation
 from planners.optim import (
@@ -19,7 +20,6 @@ from planners.optim import (
     solve_tunnel_ocp,
     tunnel_problem,
 )
-from planners.datatypes import Configuration, PlanStatus, Trajectory, Tunnel
 from planners.vehicle import VehicleParams
 
 VEH = VehicleParams()
@@ -243,8 +243,8 @@ def test_convex_pieces_tile_a_non_convex_polygon():
 
 def test_full_ocp_matches_the_tunnel_ocp_when_nothing_is_close():
     """Far-away obstacles: neither form's constraints bind, both OCPs have the same optimum."""
-    from planners.optim.full_ocp import solve_full_ocp
     from planners.datatypes import Scenario
+    from planners.optim.full_ocp import solve_full_ocp
 
     d = 15.0
     start, goal = Configuration(0, 0, 0), Configuration(d, 0, 0)
@@ -260,9 +260,9 @@ def test_full_ocp_matches_the_tunnel_ocp_when_nothing_is_close():
 
 
 def test_full_ocp_keeps_every_node_clear_of_every_obstacle():
+    from planners.datatypes import Scenario
     from planners.geometry import ObstacleMap
     from planners.optim.full_ocp import solve_full_ocp
-    from planners.datatypes import Scenario
 
     # a block in the middle of a straight run: the guess goes around it on the left
     block = np.array([[6, -1.5], [9, -1.5], [9, 0.8], [6, 0.8]], float)

@@ -10,10 +10,10 @@ import pytest
 
 import planners.pipeline as planner_mod
 from planners.__main__ import main
-from planners.geometry import ObstacleMap, verify_trajectory
 from planners.cases import benchmark_dir, load_case, read_trajectory_csv, write_case
-from planners.pipeline import PlannerConfig, plan
 from planners.datatypes import PlanStatus, Scenario
+from planners.geometry import ObstacleMap, verify_trajectory
+from planners.pipeline import PlannerConfig, plan
 from planners.vehicle import VehicleParams
 
 VEH = VehicleParams()

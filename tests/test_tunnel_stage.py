@@ -6,6 +6,7 @@ import math
 import numpy as np
 import pytest
 
+from planners.datatypes import Configuration, PlanStatus, Scenario, Trajectory
 from planners.geometry import ObstacleMap, verify_trajectory
 from planners.kinematics import bound_violation
 from planners.optim import euler_defects
@@ -15,7 +16,6 @@ from planners.tunnel_stage import (
     tpcap_cost,
     with_start_dwell,
 )
-from planners.datatypes import Configuration, PlanStatus, Scenario, Trajectory
 from planners.vehicle import VehicleParams
 
 VEH = VehicleParams()

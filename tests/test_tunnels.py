@@ -10,6 +10,7 @@ import shapely
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from planners.datatypes import Configuration, Scenario, Trajectory, Tunnel
 from planners.geometry import ObstacleMap, car_corners, rect_corners
 from planners.tunnels import (
     TunnelConfig,
@@ -20,7 +21,6 @@ from planners.tunnels import (
     grow_boxes,
     node_times,
 )
-from planners.datatypes import Configuration, Scenario, Trajectory, Tunnel
 from planners.vehicle import VehicleParams
 
 VEH = VehicleParams()

@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from ..datatypes import PlanStatus, Scenario
+from ..datatypes import PlanStatus, Scenario, wrap_angle
 from ..geometry import obstacle_map
 from ..validation import check_type
 from ..vehicle import VehicleParams
@@ -91,6 +91,13 @@ class HybridAStar:
         for name, p in (("start", start), ("goal", goal)):
             if p.shape != (3,) or not np.all(np.isfinite(p)):
                 raise ValueError(f"{name} must be a finite pose (x, y, theta), got {p!r}")
+        if np.allclose(start[:2], goal[:2], rtol=0.0, atol=1e-9) and (
+            abs(float(wrap_angle(start[2] - goal[2]))) <= 1e-9
+        ):
+            # no motion to search for (planners.pipeline.plan answers this case itself)
+            return SearchResult(
+                PlanStatus.NO_COARSE_PATH, None, 0, "the goal pose is the start pose"
+            )
         ends = np.stack([start, goal])
         hit = self.omap.collides(ends, v)
         if hit[0]:
