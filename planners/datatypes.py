@@ -533,8 +533,24 @@ class PlanStatus(enum.Enum):
     CLEARANCE_UNMET = "clearance_unmet"
 
 
+class Outcome:
+    """``success`` and ``tf`` of any result with a ``status`` and an optional ``trajectory``
+    (:class:`PlanResult`, the tunnel stage's outcome, an OCP solution): written once here."""
+
+    status: PlanStatus
+    trajectory: Trajectory | None
+
+    @property
+    def success(self) -> bool:
+        return self.status is PlanStatus.OK
+
+    @property
+    def tf(self) -> float | None:
+        return None if self.trajectory is None else self.trajectory.duration
+
+
 @dataclass(frozen=True, eq=False)
-class PlanResult:
+class PlanResult(Outcome):
     """Outcome of one planning call.
 
     ``times`` maps stage names ("coarse", "time_course", "tunnel", "ocp", "verify", "total") to
@@ -561,14 +577,6 @@ class PlanResult:
             raise ValueError("PlanResult with status OK must carry a trajectory")
         if self.status is not PlanStatus.OK and self.failed_stage is None:
             raise ValueError(f"PlanResult with status {self.status.name} must name failed_stage")
-
-    @property
-    def success(self) -> bool:
-        return self.status is PlanStatus.OK
-
-    @property
-    def tf(self) -> float | None:
-        return None if self.trajectory is None else self.trajectory.duration
 
     @property
     def min_clearance(self) -> float | None:

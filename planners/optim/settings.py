@@ -6,7 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from ..datatypes import PlanStatus, Trajectory
+from ..datatypes import Outcome, PlanStatus, Trajectory
 from ..validation import check_choice, check_int, check_number
 
 #: how the NLP functions are evaluated (see :mod:`planners.optim.codegen`)
@@ -90,7 +90,7 @@ class OcpWeights:
 
 
 @dataclass(frozen=True, eq=False)
-class OcpSolution:
+class OcpSolution(Outcome):
     """Outcome of one OCP solve (data, never an exception).
 
     ``status``: OK (the solver converged), OCP_FAILED (it did not, or raised, or returned
@@ -112,11 +112,3 @@ class OcpSolution:
     objective: float | None = None
     message: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
-
-    @property
-    def success(self) -> bool:
-        return self.status is PlanStatus.OK
-
-    @property
-    def tf(self) -> float | None:
-        return None if self.trajectory is None else self.trajectory.duration

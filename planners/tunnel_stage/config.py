@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from ..datatypes import PlanStatus, Trajectory, Tunnel
+from ..datatypes import Outcome, PlanStatus, Trajectory, Tunnel
 from ..optim import SOLVERS, OcpWeights, SolverSettings
 from ..tunnels import TunnelConfig, TunnelSet
 from ..validation import check_choice, check_int, check_number, check_type
@@ -129,7 +129,7 @@ class OptimiserConfig:
 
 # ---------------------------------------------------------------------------------- outcome
 @dataclass(frozen=True, eq=False)
-class OptimiseOutcome:
+class OptimiseOutcome(Outcome):
     """Result of :func:`optimise` (data, never an exception for a planning failure).
 
     ``status``: OK with a verified ``trajectory``; TUNNEL_FAILED, OCP_FAILED, UNSAFE_AFTER_VERIFY
@@ -149,14 +149,6 @@ class OptimiseOutcome:
     message: str = ""
     times: Mapping[str, float] = field(default_factory=dict)
     info: Mapping[str, Any] = field(default_factory=dict)
-
-    @property
-    def success(self) -> bool:
-        return self.status is PlanStatus.OK
-
-    @property
-    def tf(self) -> float | None:
-        return None if self.trajectory is None else self.trajectory.duration
 
 
 # ------------------------------------------------------------------------------ TPCAP cost
