@@ -10,8 +10,9 @@ Printed: steps/s counting everything (``total``), counting only ``step`` calls
 work on the machine), the median ``reset`` time per generated family, and the same loop for
 ``SyncVectorEnv`` and ``AsyncVectorEnv`` of K envs, and a table of the natively batched env
 (``gym.make_vec("TunnelPark-v0", num_envs=N)``, autoreset included) at N = 1, 16, 64, 256, 1024
-(``--native-sizes``) with its ratio to the single env's total steps/s of the same run, and the
-load average (other work on the machine moves both; the ratio less). With ``--vs-highway`` highway-env's
+(``--native-sizes``) with its ratio to the single env's total steps/s of the same run, the same
+ratio per CPU-second of this process (in-process scenes), and the load average (other work on
+the machine moves all of them; the CPU-second ratio least). With ``--vs-highway`` highway-env's
 ``parking-v0`` runs the same single-env loop in the same process and the ratio is printed
 (highway-env is an optional extra: ``pip install highway-env``).
 """
@@ -68,11 +69,18 @@ def run_vector(env: gym.vector.VectorEnv, actions: np.ndarray, seed: int, desc: 
     """Step a vector env through ``actions`` (T, K, 2); autoreset is the vector env's."""
     env.reset(seed=seed)
     steps = actions.shape[0] * actions.shape[1]
+    c0 = time.process_time()
     t0 = time.perf_counter()
     for a in tqdm(actions, desc=desc, leave=False, file=sys.stderr, mininterval=0.5):
         env.step(a)
     total = time.perf_counter() - t0
-    return {"steps": steps, "seconds": total, "total_sps": steps / total}
+    cpu = time.process_time() - c0
+    return {
+        "steps": steps,
+        "seconds": total,
+        "total_sps": steps / total,
+        "cpu_sps": steps / max(cpu, 1e-12),
+    }
 
 
 def run_native(
@@ -209,7 +217,7 @@ def main(argv: list[str] | None = None) -> int:
         )
         cols = [0] + ([args.scene_workers] if args.scene_workers else [])
         head = "".join(f" {'steps/s w=' + str(w):>14s} {'vs single':>9s}" for w in cols)
-        print(f"{'N':>6s}{head}")
+        print(f"{'N':>6s}{head} {'CPU-s w=0':>10s}")
         for n in args.native_sizes:
             row = f"{n:6d}"
             for w in cols:
@@ -218,8 +226,13 @@ def main(argv: list[str] | None = None) -> int:
                 )
                 ratio = res["total_sps"] / single["total_sps"]
                 row += f" {res['total_sps']:14,.0f} {ratio:8.1f}x"
-            print(row)
-        print("(w: scene_workers, processes drawing the autoresets' scenes ahead)")
+                if w == 0:
+                    cpu_ratio = res["cpu_sps"] / single["cpu_sps"]
+            print(f"{row} {cpu_ratio:9.1f}x")
+        print(
+            "(w: scene_workers, processes drawing the autoresets' scenes ahead; CPU-s: the same "
+            "ratio per second of this process's CPU time, less moved by other work)"
+        )
     if args.vs_highway:
         h_actions = rng.uniform(-1.0, 1.0, (args.highway_steps, 2)).astype(np.float32)
         hw = run_single(highway, h_actions, args.seed, "parking-v0")

@@ -6,7 +6,10 @@ with an exact rectangle test, grown by a clearance margin (the vector env's comp
 test where numba is installed, else :class:`planners.geometry.ObstacleMap`; both exact).
 A seed gives the same scene whichever runs: the generators are written for speed (whole rows
 of parked cars per array operation, scenarios built without re-validating what they built)
-but draw the same random numbers in the same order and do the same arithmetic.
+but draw the same random numbers in the same order and do the same arithmetic. Where numba is
+installed the generated families are drawn by their compiled twins in
+:mod:`tunnelpark_gym.vector.scenes` (the same draws and arithmetic again, one compiled call per
+scene); the functions below are the reference and the fallback.
 
 ========================  ===================================================================
 family                    what is sampled
@@ -140,6 +143,13 @@ def sample_scenario(
     vehicle = VehicleParams() if vehicle is None else vehicle
     if not isinstance(vehicle, VehicleParams):
         raise ValueError(f"vehicle must be VehicleParams, got {type(vehicle).__name__}")
+    if _compiled(family, rng):
+        return _scenes.sample(family, rng, difficulty, vehicle, check)
+    return _sample_numpy(family, rng, difficulty, vehicle, check)
+
+
+def _sample_numpy(family: str, rng, difficulty: float, vehicle: VehicleParams, check) -> Scenario:
+    """``sample_scenario`` with the numpy generators below (checked arguments)."""
     if family == "mixed":
         family = GENERATED_FAMILIES[int(rng.integers(len(GENERATED_FAMILIES)))]
     if family in PUBLIC_FAMILIES:
@@ -203,6 +213,23 @@ def _check_difficulty(d) -> float:
     if not (0.0 <= val <= 1.0):
         raise ValueError(f"difficulty must be in [0, 1], got {d!r}")
     return val
+
+
+_scenes = None  # tunnelpark_gym.vector.scenes once imported (numba installed), else False
+
+
+def _compiled(family: str, rng: np.random.Generator) -> bool:
+    """Draw with the compiled generators (:mod:`tunnelpark_gym.vector.scenes`: numba installed,
+    ``rng`` on one of numpy's bit generators)? They give the same scenes as the code below."""
+    global _scenes
+    if _scenes is None:
+        from .vector import kernels  # here: the vector package imports this module
+
+        if kernels.HAVE_NUMBA:
+            from .vector import scenes as _scenes
+        else:
+            _scenes = False
+    return bool(_scenes) and _scenes.compiled(family) and _scenes.supported(rng)
 
 
 def _valid(scen: Scenario, vehicle: VehicleParams) -> bool:

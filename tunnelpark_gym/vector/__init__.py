@@ -3,7 +3,9 @@
 :class:`TunnelParkVectorEnv` (``TunnelPark-v0``'s ``vector_entry_point``) and
 :class:`TunnelParkGoalVectorEnv` step N cars in one call; :mod:`tunnelpark_gym.vector.sb3`
 adapts them to stable-baselines3. :data:`KERNEL` says which per-car kernel is used:
-``"numba"`` (the ``[fast]`` extra installed) or ``"numpy"`` (the fallback).
+``"numba"`` (the ``[fast]`` extra installed) or ``"numpy"`` (the fallback). With numba the
+generated scene families are drawn by compiled generators too (:mod:`.scenes`,
+:mod:`.scene_kernels`, :mod:`.rng`: the same scenes, bit for bit).
 """
 
 from .kernels import HAVE_NUMBA, KERNEL

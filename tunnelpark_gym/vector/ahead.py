@@ -23,7 +23,7 @@ from ..scenarios import GOAL_CLEARANCE, START_CLEARANCE, sample_scenario
 from ..world import World, oriented_edges
 from . import kernels
 
-__all__ = ["SceneAhead", "scene_arrays", "valid_scene"]
+__all__ = ["SceneAhead", "scene_arrays", "remember_arrays", "valid_scene"]
 
 
 def scene_arrays(scen):
@@ -40,10 +40,16 @@ def scene_arrays(scen):
     p0, p1, owner = oriented_edges(scen)
     owner = np.where(owner == len(scen.obstacles), -1, owner)
     edges = np.ascontiguousarray(np.concatenate([p0, p1], axis=1))
+    return remember_arrays(scen, edges, owner)
+
+
+def remember_arrays(scen, edges, owner):
+    """Keep ``scene_arrays(scen)`` = (edges, owner, region), built elsewhere (the compiled
+    generators build them with the scene); returns them."""
     arrays = (edges, owner, np.array(scen.region, dtype=float))
     if len(_ARRAYS) >= _ARRAYS_KEPT:
         _ARRAYS.pop(next(iter(_ARRAYS)))
-    _ARRAYS[key] = (scen.obstacles, scen.region, arrays)
+    _ARRAYS[id(scen.obstacles)] = (scen.obstacles, scen.region, arrays)
     return arrays
 
 

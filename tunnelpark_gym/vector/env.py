@@ -6,7 +6,9 @@ exactly the transitions of a separate ``gym.make("TunnelPark-v0", ...)`` reset w
 scenario draws from the same per-sub-env generator, the same integrator and observation
 functions, the same reward, an exact collision and lidar test. ``TunnelParkEnv``'s docstring
 is the specification; this module only batches it (:mod:`tunnelpark_gym.vector.kernels` does
-the per-car work).
+the per-car work). With the numba kernel a reset draws its scene with the compiled generators
+(:mod:`tunnelpark_gym.vector.scenes`, the same scenes) straight into the batch's arrays; the
+``Scenario`` object is built only when one is asked for.
 """
 
 from __future__ import annotations
@@ -34,6 +36,11 @@ from ..transition import DESIRED_GOAL, OBS_DISTANCE_SCALE, reward_terms
 from ..world import World
 from . import kernels
 from .ahead import SceneAhead, scene_arrays, valid_scene
+
+if kernels.HAVE_NUMBA:
+    from . import scenes
+else:
+    scenes = None
 
 __all__ = ["TunnelParkVectorEnv", "TunnelParkGoalVectorEnv"]
 
@@ -167,6 +174,8 @@ class TunnelParkVectorEnv(gym.vector.VectorEnv):
         self.scene_workers = workers
         self._ahead = SceneAhead(workers) if workers else None
         self._pos: list[dict | None] = [None] * n  # generator states after the last scene used
+        self.outcome_consts = kernels.outcome_consts(t.reward_config, t.success_criteria)
+        self._scene_vehicle = None if scenes is None else scenes.vehicle_arrays(veh)
 
     # ------------------------------------------------------------------ accessors
     @property
@@ -174,7 +183,14 @@ class TunnelParkVectorEnv(gym.vector.VectorEnv):
         """The current scenario of every sub-env (after ``reset``)."""
         if None in self._scenarios:
             raise gym.error.ResetNeeded("call reset() before reading the scenarios")
-        return list(self._scenarios)
+        return [self._scenario(i) for i in range(self.num_envs)]
+
+    def _scenario(self, i: int) -> Scenario:
+        """Sub-env i's scenario (one drawn as arrays gets its Scenario object now)."""
+        scen = self._scenarios[i]
+        if scenes is not None and isinstance(scen, scenes.Drawn):
+            scen = self._scenarios[i] = scen.scenario()
+        return scen
 
     @property
     def np_random_list(self) -> list[np.random.Generator | None]:
@@ -208,8 +224,7 @@ class TunnelParkVectorEnv(gym.vector.VectorEnv):
             self._restore(saved)
             raise
         self._refill_all()
-        info = self._infos()
-        self._reward(info)
+        info, _ = self._outcome()
         if self.render_mode == "human":
             self.render()
         return self._observation(), info
@@ -223,6 +238,7 @@ class TunnelParkVectorEnv(gym.vector.VectorEnv):
             self._rngs[i] = seeding.np_random()[0]
         scen = opts.get("scenario")
         ahead = self._ahead.pop(i) if self._ahead is not None and not opts else None
+        drawn = None
         if ahead is not None:  # drawn by a worker from this sub-env's generator, in order
             scen, built, self._pos[i] = ahead
             self._checked = (scen, built) if built is not None else None
@@ -234,10 +250,14 @@ class TunnelParkVectorEnv(gym.vector.VectorEnv):
             rng = self._rngs[i]
             if self._pos[i] is not None:
                 rng.bit_generator.state = self._pos[i]
-            scen = sample_scenario(family, rng, difficulty, self.vehicle, self._check)
+            if self.kernel == "numba" and scenes.compiled(family) and scenes.supported(rng):
+                drawn = self._draw(family, rng, difficulty)
+                label = drawn.name.split(":", 1)[0] if family == "mixed" else family
+            else:
+                scen = sample_scenario(family, rng, difficulty, self.vehicle, self._check)
+                label = scen.name.split(":", 1)[0] if family == "mixed" else family
             if self._ahead is not None:
                 self._pos[i] = rng.bit_generator.state
-            label = scen.name.split(":", 1)[0] if family == "mixed" else family
         else:
             if isinstance(scen, (str, os.PathLike)):
                 scen = load_scenario(scen)
@@ -248,17 +268,57 @@ class TunnelParkVectorEnv(gym.vector.VectorEnv):
             if scen is not self._scenarios[i]:
                 check_scenario(scen, self.vehicle)
             label = "custom"
-        self._load_scene(i, scen)
-        self._labels[i] = label
-        self._names[i] = scen.name
-        self._families[i] = label
         start = opts.get("start")
-        state = scen.start.state if start is None else _start_state(start)
-        vmax, pmax = self.vehicle.v_max, self.vehicle.phi_max
-        state[3] = min(vmax, max(-vmax, state[3]))
-        state[4] = min(pmax, max(-pmax, state[4]))
-        self.state[i] = [float(v) for v in state]
+        if drawn is not None:
+            self._load_drawn(i, drawn)
+            if start is None:  # the drawn start, standing (as Configuration.state)
+                self.state[i, :3] = drawn.meta[:3]
+                self.state[i, 3:] = 0.0
+        else:
+            self._load_scene(i, scen)
+        self._labels[i] = label
+        self._names[i] = drawn.name if drawn is not None else scen.name
+        self._families[i] = label
+        if drawn is None or start is not None:
+            state = scen.start.state if start is None else _start_state(start)
+            vmax, pmax = self.vehicle.v_max, self.vehicle.phi_max
+            state[3] = min(vmax, max(-vmax, state[3]))
+            state[4] = min(pmax, max(-pmax, state[4]))
+            self.state[i] = [float(v) for v in state]
         self.steps[i] = 0
+
+    def _draw(self, family: str, rng, difficulty: float):
+        """A generated scene drawn as arrays by the compiled generators, with the same
+        validity test as :meth:`_check` (the same scene ``sample_scenario`` gives)."""
+        code = scenes.family_code(family)
+        ok, meta, verts, starts, edges, owner = scenes.draw(
+            code, rng, difficulty, self._scene_vehicle, self.geom
+        )
+        if not ok:  # a bug in a generator, not a caller mistake
+            fam = scenes.FAMILIES[int(meta[15])]
+            raise RuntimeError(f"{fam}: no valid scenario drawn (difficulty {difficulty})")
+        return scenes.Drawn(meta, verts, starts, edges, owner, scenes.name(meta))
+
+    def _load_drawn(self, i: int, drawn) -> None:
+        """:meth:`_load_scene` for a scene drawn as arrays (numba kernel)."""
+        edges = drawn.edges
+        e = len(edges)
+        if e > self.edges.shape[1]:
+            self._grow_edges(e)
+        self.edges[i, :e] = edges
+        self.owner[i, :e] = drawn.owner
+        self.n_edges[i] = e
+        meta = drawn.meta
+        self.regions[i] = meta[6:10]
+        gth = float(meta[5])
+        self.goals_pose[i] = (meta[3], meta[4], math.cos(gth), math.sin(gth))
+        self.goal_theta[i] = gth
+        self._scenarios[i] = drawn
+
+    def _grow_edges(self, e: int) -> None:
+        grow = max(e, 2 * self.edges.shape[1]) - self.edges.shape[1]
+        self.edges = np.pad(self.edges, ((0, 0), (0, grow), (0, 0)))
+        self.owner = np.pad(self.owner, ((0, 0), (0, grow)), constant_values=-1)
 
     def _check(self, scen: Scenario, vehicle) -> bool:
         """The single env's exact validity test of a generated scenario (keeps what it built
@@ -279,9 +339,7 @@ class TunnelParkVectorEnv(gym.vector.VectorEnv):
             edges, owner, region = checked[1] if checked else scene_arrays(scen)
             e = len(edges)
             if e > self.edges.shape[1]:
-                grow = max(e, 2 * self.edges.shape[1]) - self.edges.shape[1]
-                self.edges = np.pad(self.edges, ((0, 0), (0, grow), (0, 0)))
-                self.owner = np.pad(self.owner, ((0, 0), (0, grow)), constant_values=-1)
+                self._grow_edges(e)
             self.edges[i, :e] = edges
             self.owner[i, :e] = owner
             self.n_edges[i] = e
@@ -335,22 +393,20 @@ class TunnelParkVectorEnv(gym.vector.VectorEnv):
 
     # ------------------------------------------------------------------ step
     def step(self, actions):
-        if None in self._scenarios:
+        if self._scenarios[0] is None:  # (a reset sets every sub-env's scene, or none)
             raise gym.error.ResetNeeded("call reset() before step()")
         n = self.num_envs
         a = np.asarray(actions, dtype=float)
         if a.shape != (n, 2):
             raise ValueError(f"actions must have shape ({n}, 2), got shape {a.shape}")
-        finite = np.isfinite(a).all(axis=1)
-        if not finite.all():
-            bad = np.flatnonzero(~finite).tolist()
+        if not np.isfinite(a).all():
+            bad = np.flatnonzero(~np.isfinite(a).all(axis=1)).tolist()
             raise ValueError(f"actions must be finite; sub-envs {bad} got {a[bad].tolist()}")
-        np.clip(a, -1.0, 1.0, out=self.actions)
+        np.minimum(np.maximum(a, -1.0, out=self.actions), 1.0, out=self.actions)  # clip
         kernels.step_cars(self, self._all, True)
         self.steps += 1
-        info = self._infos()
-        reward, ok = self._reward(info)
-        terminated = ok | self.collision
+        info, reward = self._outcome()
+        terminated = info["is_success"] | self.collision
         if self.max_episode_steps is None:
             truncated = np.zeros(n, dtype=bool)
         else:
@@ -363,19 +419,19 @@ class TunnelParkVectorEnv(gym.vector.VectorEnv):
             for i in idx.tolist():
                 final_obs[i] = _row(obs, i)
             final_info = {}
+            mask = done.copy()  # one mask for every key
             for key, value in info.items():
                 if not key.startswith("_"):
                     final_info[key] = value
-                    final_info["_" + key] = done.copy()
+                    final_info["_" + key] = mask
             for i in idx.tolist():
                 self._reset_one(i, None, {})
                 self._refill(i)
             kernels.step_cars(self, idx, False)
-            info = self._infos()
-            self._reward(info)
+            info, _ = self._outcome()
             obs = self._observation()
-            info["final_obs"], info["_final_obs"] = final_obs, done.copy()
-            info["final_info"], info["_final_info"] = final_info, done.copy()
+            info["final_obs"], info["_final_obs"] = final_obs, mask
+            info["final_info"], info["_final_info"] = final_info, mask
         if self.render_mode == "human":
             self.render()
         return obs, reward, terminated, truncated, info
@@ -384,45 +440,43 @@ class TunnelParkVectorEnv(gym.vector.VectorEnv):
     def _observation(self):
         return self.obs.copy()
 
-    def _infos(self) -> dict[str, Any]:
-        """The single env's info keys for every sub-env, as arrays (``is_success`` is filled in
-        by :meth:`_reward`)."""
-        n = self.num_envs
+    def _outcome(self) -> tuple[dict[str, Any], np.ndarray]:
+        """The single env's info keys for every sub-env, as arrays, and the rewards (from the
+        float32 achieved goals, exactly as the single env)."""
         st = self.state
-        dx = st[:, 0] - self.goals_pose[:, 0]
-        dy = st[:, 1] - self.goals_pose[:, 1]
-        herr = np.mod(st[:, 2] - self.goal_theta + math.pi, _TWO_PI) - math.pi
+        if self.kernel == "numba":
+            speed, distance, herr, reward, ok = kernels.outcome(self)
+        else:
+            dx = st[:, 0] - self.goals_pose[:, 0]
+            dy = st[:, 1] - self.goals_pose[:, 1]
+            herr = np.mod(st[:, 2] - self.goal_theta + math.pi, _TWO_PI) - math.pi
+            speed = np.abs(st[:, 3])
+            distance = np.hypot(dx, dy)
+            g = self.goals.astype(np.float64)
+            gx, gy, gc, gs = DESIRED_GOAL
+            ex = g[:, 0] - gx
+            ey = g[:, 1] - gy
+            d = OBS_DISTANCE_SCALE * np.sqrt(ex * ex + ey * ey)
+            cos_err = g[:, 2] * gc + g[:, 3] * gs
+            t = self._template
+            reward, ok = reward_terms(
+                d, cos_err, speed, self.collision, t.reward_config, t.success_criteria
+            )
         info = {
-            "is_success": np.zeros(n, dtype=bool),
+            "is_success": ok,
             "collision": self.collision.copy(),
             "state": st.copy(),
             "t": self.steps * self.dt,
-            "speed": np.abs(st[:, 3]),
-            "distance": np.hypot(dx, dy),
+            "speed": speed,
+            "distance": distance,
             "heading_error": herr,
             "scenario": self._names.copy(),
             "family": self._families.copy(),
         }
-        mask = np.ones(n, dtype=bool)
+        mask = np.ones(self.num_envs, dtype=bool)
         for key in list(info):
             info["_" + key] = mask
-        return info
-
-    def _reward(self, info: dict):
-        """The step's rewards from the float32 achieved goals, exactly as the single env."""
-        g = self.goals.astype(np.float64)
-        dx, dy, dc, ds = DESIRED_GOAL
-        ex = g[:, 0] - dx
-        ey = g[:, 1] - dy
-        distance = OBS_DISTANCE_SCALE * np.sqrt(ex * ex + ey * ey)
-        cos_err = g[:, 2] * dc + g[:, 3] * ds
-        t = self._template
-        reward, ok = reward_terms(
-            distance, cos_err, info["speed"], info["collision"], t.reward_config,
-            t.success_criteria,
-        )  # fmt: skip
-        info["is_success"] = ok
-        return reward, ok
+        return info, reward
 
     # ------------------------------------------------------------------ rendering etc.
     def render(self):
@@ -433,7 +487,7 @@ class TunnelParkVectorEnv(gym.vector.VectorEnv):
         if self._scenarios[0] is None:
             raise gym.error.ResetNeeded("call reset() before render()")
         t = self._template
-        scen = self._scenarios[0]
+        scen = self._scenario(0)
         if self._render_world is None or self._render_world.scenario is not scen:
             self._render_world = World(scen, self.vehicle, t.lidar_spec)
         t._scenario, t._world, t._state = scen, self._render_world, tuple(self.state[0])

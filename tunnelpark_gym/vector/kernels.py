@@ -41,13 +41,20 @@ from __future__ import annotations
 
 import math
 import os
+from collections import namedtuple
 
 import numpy as np
 
 from ..dynamics import _integrate
-from ..transition import observe
+from ..transition import DESIRED_GOAL, OBS_DISTANCE_SCALE, observe, reward_terms
 
-__all__ = ["KERNEL", "HAVE_NUMBA", "step_cars", "footprint_hits"]
+__all__ = ["KERNEL", "HAVE_NUMBA", "step_cars", "footprint_hits", "outcome"]
+
+# the reward and success settings as the compiled reward_terms reads them (same field names)
+RewardTerms = namedtuple(
+    "RewardTerms", ["position", "heading", "distance_ref", "time", "success", "collision"]
+)
+SuccessTerms = namedtuple("SuccessTerms", ["position", "cos_heading", "speed"])
 
 
 def _load_numba():
@@ -232,6 +239,32 @@ def _step_cars_numba(
         goals[i, 0], goals[i, 1], goals[i, 2], goals[i, 3] = o[6:]
 
 
+def _outcome_numba(state, goals_pose, goal_theta, goals, collision, consts):
+    """Per car: the single env's info numbers (speed, distance to the goal, heading error)
+    and its reward and success flag from the float32 achieved goal (``reward_terms``).
+    ``consts``: the desired goal (4), the ``RewardTerms`` (6) and ``SuccessTerms`` (3)."""
+    dx, dy, dc, ds = consts[0], consts[1], consts[2], consts[3]
+    rc = RewardTerms(consts[4], consts[5], consts[6], consts[7], consts[8], consts[9])
+    sc = SuccessTerms(consts[10], consts[11], consts[12])
+    n = state.shape[0]
+    speed = np.empty(n)
+    distance = np.empty(n)
+    herr = np.empty(n)
+    reward = np.empty(n)
+    ok = np.empty(n, dtype=np.bool_)
+    two_pi = 2.0 * math.pi
+    for i in range(n):
+        speed[i] = abs(state[i, 3])
+        distance[i] = math.hypot(state[i, 0] - goals_pose[i, 0], state[i, 1] - goals_pose[i, 1])
+        herr[i] = (state[i, 2] - goal_theta[i] + math.pi) % two_pi - math.pi
+        ex = np.float64(goals[i, 0]) - dx
+        ey = np.float64(goals[i, 1]) - dy
+        d = OBS_DISTANCE_SCALE * math.sqrt(ex * ex + ey * ey)
+        cos_err = np.float64(goals[i, 2]) * dc + np.float64(goals[i, 3]) * ds
+        reward[i], ok[i] = _reward_terms_jit(d, cos_err, speed[i], collision[i], rc, sc)
+    return speed, distance, herr, reward, ok
+
+
 def _footprint_hits_numba(poses, margins, edges, n_edges, owner, region, geom):
     """Does the car rectangle at each pose (m, 3), grown by ``margins[m]``, hit anything?"""
     out = np.zeros(poses.shape[0], dtype=np.bool_)
@@ -262,6 +295,8 @@ if HAVE_NUMBA:
         _sense_car_jit = _numba.njit(cache=True)(_sense_car)
         _step_cars_jit = _numba.njit(cache=True)(_step_cars_numba)
         _footprint_jit = _numba.njit(cache=True)(_footprint_hits_numba)
+        _reward_terms_jit = _numba.njit(cache=True)(reward_terms)
+        _outcome_jit = _numba.njit(cache=True)(_outcome_numba)
         _probe = np.zeros((1, 4))
         _footprint_jit(
             np.zeros((1, 3)),
@@ -316,3 +351,21 @@ def footprint_hits(edges, n_edges, owner, region, geom, poses, margins) -> np.nd
         np.ascontiguousarray(poses, dtype=float), np.asarray(margins, dtype=float),
         edges, int(n_edges), owner, region, geom,
     )  # fmt: skip
+
+
+def outcome(batch):
+    """``(speed, distance, heading error, reward, is_success)`` of every car of a
+    :class:`~tunnelpark_gym.vector.env.TunnelParkVectorEnv`'s batch; numba only (the env's
+    numpy path computes them with numpy)."""
+    return _outcome_jit(
+        batch.state, batch.goals_pose, batch.goal_theta, batch.goals, batch.collision,
+        batch.outcome_consts,
+    )  # fmt: skip
+
+
+def outcome_consts(reward_config, success_criteria) -> np.ndarray:
+    """The constants :func:`outcome` needs, as one array (see ``_outcome_numba``)."""
+    values = list(DESIRED_GOAL)
+    values += [float(getattr(reward_config, f)) for f in RewardTerms._fields]
+    values += [float(getattr(success_criteria, f)) for f in SuccessTerms._fields]
+    return np.array(values)
