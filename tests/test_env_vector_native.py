@@ -282,3 +282,26 @@ def test_compiled_lidar_and_collision_equal_the_single_envs_on_random_poses(lida
         np.testing.assert_allclose(fast.obs, slow.obs, rtol=0, atol=1e-9)
         hits += int(fast.collision.sum())
     assert 0 < hits < 4 * n  # both outcomes exercised
+
+
+@pytest.mark.skipif(not HAVE_NUMBA, reason="numba is not installed")
+def test_cars_split_over_threads_give_the_one_thread_numbers(monkeypatch):
+    """A batch of >= PARALLEL_MIN cars is stepped on numba's threads: the same bits as one."""
+    from tunnelpark_gym.vector import kernels
+
+    n, steps = max(kernels.PARALLEL_MIN, 80), 120
+    runs = []
+    for threshold in (kernels.PARALLEL_MIN, 10**9):
+        monkeypatch.setattr(kernels, "PARALLEL_MIN", threshold)
+        venv = TunnelParkVectorEnv(num_envs=n, family="mixed", max_episode_steps=50)
+        rng = np.random.default_rng(3)
+        obs, _ = venv.reset(seed=11)
+        out = [obs.copy()]
+        for _ in range(steps):
+            obs, rew, term, trunc, _ = venv.step(rng.uniform(-1, 1, (n, 2)))
+            out += [obs.copy(), rew.copy(), term.copy(), trunc.copy()]
+        venv.close()
+        runs.append(out)
+    assert any(t.any() for t in runs[0][3::4]) and any(t.any() for t in runs[0][4::4])
+    for a, b in zip(*runs, strict=True):
+        np.testing.assert_array_equal(a, b)

@@ -48,7 +48,7 @@ import numpy as np
 from ..dynamics import _integrate
 from ..transition import DESIRED_GOAL, OBS_DISTANCE_SCALE, observe, reward_terms
 
-__all__ = ["KERNEL", "HAVE_NUMBA", "step_cars", "footprint_hits", "outcome"]
+__all__ = ["KERNEL", "HAVE_NUMBA", "PARALLEL_MIN", "step_cars", "footprint_hits", "outcome"]
 
 # the reward and success settings as the compiled reward_terms reads them (same field names)
 RewardTerms = namedtuple(
@@ -69,6 +69,12 @@ def _load_numba():
 
 _numba = _load_numba()
 HAVE_NUMBA = _numba is not None
+#: the loop over the cars: numba's parallel range where numba is there (its threads split the
+#: cars; each car writes only its own rows, so the result does not depend on the split)
+prange = _numba.prange if HAVE_NUMBA else range
+#: batches of at least this many cars are stepped on all of numba's threads (``NUMBA_NUM_THREADS``
+#: sets how many; smaller batches run on one, where starting the threads would cost more)
+PARALLEL_MIN = 64
 _CULL_MARGIN = 1e-6  # m: culling distances are widened by this (no rounding can matter)
 _ROUGH_ANGLE_ERROR = 0.01  # rad: a bound on the error of _rough_angle (about 0.004)
 
@@ -216,9 +222,10 @@ def _step_cars_numba(
     flag. ``params`` = [a_max, omega_max, dt, v_max, phi_max, wheelbase, substeps,
     1 / v_max, 1 / phi_max]."""
     n_rays = inv_tmax.shape[0]
-    best = np.empty(dirs.shape[0])
-    for m in range(idx.shape[0]):
+    scratch = np.empty((idx.shape[0], dirs.shape[0]))  # one row per car: no sharing
+    for m in prange(idx.shape[0]):
         i = idx[m]
+        best = scratch[m]
         x, y, th, v, phi = state[i, 0], state[i, 1], state[i, 2], state[i, 3], state[i, 4]
         if advance:
             x, y, th, v, phi = _integrate_jit(
@@ -294,6 +301,7 @@ if HAVE_NUMBA:
         _observe_jit = _numba.njit(cache=True)(observe)
         _sense_car_jit = _numba.njit(cache=True)(_sense_car)
         _step_cars_jit = _numba.njit(cache=True)(_step_cars_numba)
+        _step_cars_par_jit = _numba.njit(cache=True, parallel=True)(_step_cars_numba)
         _footprint_jit = _numba.njit(cache=True)(_footprint_hits_numba)
         _reward_terms_jit = _numba.njit(cache=True)(reward_terms)
         _outcome_jit = _numba.njit(cache=True)(_outcome_numba)
@@ -320,7 +328,8 @@ def step_cars(batch, idx: np.ndarray, advance: bool) -> None:
     """Advance (if ``advance``) and observe the cars ``idx`` of a
     :class:`~tunnelpark_gym.vector.env.TunnelParkVectorEnv`'s batch, in place."""
     if batch.kernel == "numba":
-        _step_cars_jit(
+        fn = _step_cars_par_jit if len(idx) >= PARALLEL_MIN else _step_cars_jit
+        fn(
             idx, advance, batch.state, batch.actions, batch.params, batch.edges,
             batch.n_edges, batch.owner, batch.regions, batch.goals_pose, batch.geom,
             batch.dirs, batch.inv_tmax, batch.exit_n, batch.obs, batch.goals, batch.collision,
