@@ -1,8 +1,10 @@
 """Scenario families: valid by construction over many seeds, the difficulty knob, the files."""
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
+import tunnelpark_gym  # noqa: F401  (registers the ids)
 from planners.cases import benchmark_dir, list_cases
 from planners.geometry import ObstacleMap
 from planners.vehicle import VehicleParams
@@ -218,3 +220,19 @@ def test_the_compiled_and_the_obstacle_map_footprint_tests_agree():
         got = _footprints_collide(scen, poses, VEH, margins)
         assert 0 < expected.sum() < len(poses), family  # both outcomes are exercised
         np.testing.assert_array_equal(got, expected, err_msg=family)
+
+
+def test_lot_family_draws_dense_seeded_lots_in_a_world_frame():
+    from tunnelpark_gym.scenarios import FAMILIES, check_scenario
+
+    assert "lot" in FAMILIES
+    a = sample_scenario("lot", np.random.default_rng(5), 0.9)
+    b = sample_scenario("lot", np.random.default_rng(5), 0.9)
+    assert a.name == b.name and len(a.obstacles) == len(b.obstacles) >= 20
+    assert all(np.array_equal(p, q) for p, q in zip(a.obstacles, b.obstacles, strict=True))
+    check_scenario(a, VehicleParams(), margin=0.05)
+    easy = sample_scenario("lot", np.random.default_rng(5), 0.0)
+    assert len(easy.obstacles) <= len(a.obstacles)
+    env = gym.make("TunnelPark-v0", family="lot")
+    obs, _ = env.reset(seed=2)
+    assert obs.shape == env.observation_space.shape and np.isfinite(obs).all()

@@ -24,6 +24,11 @@ family                    what is sampled
                           random start and goal poses.
 ``tpcap`` / ``liom``      a case of the shipped public benchmark sets (``planners/data``),
                           shifted so that the start lies at the origin (``Scenario.to_local``).
+``lot``                   a dense real-lot-like scene (:func:`planners.scenes.lot_scenario`:
+                          rows of 20-100 parked cars with jitter, a few badly parked, aisles,
+                          an optional boundary, the start in an aisle 15-60 m from the free
+                          bay or kerb slot, in a random world frame), drawn afresh per seed;
+                          difficulty sets the most parked cars, ``20 + 80 d``.
 ``mixed``                 one of the four generated families above, uniformly.
 ========================  ===================================================================
 
@@ -56,6 +61,7 @@ __all__ = [
     "FAMILIES",
     "GENERATED_FAMILIES",
     "PUBLIC_FAMILIES",
+    "LOT_FAMILIES",
     "GOAL_CLEARANCE",
     "START_CLEARANCE",
     "Knob",
@@ -68,7 +74,9 @@ __all__ = [
 
 GENERATED_FAMILIES = ("perpendicular", "parallel", "angled", "cluttered")
 PUBLIC_FAMILIES = ("tpcap", "liom")
-FAMILIES = GENERATED_FAMILIES + PUBLIC_FAMILIES + ("mixed",)
+#: dense lots (planners.scenes.lot_scenario): not in "mixed", which keeps its four families
+LOT_FAMILIES = ("lot",)
+FAMILIES = GENERATED_FAMILIES + PUBLIC_FAMILIES + LOT_FAMILIES + ("mixed",)
 GOAL_CLEARANCE = 0.10  # m: least gap between the goal footprint and any obstacle
 START_CLEARANCE = 0.40  # m: least gap between the start footprint and any obstacle
 _PUBLIC_DIRS = {"tpcap": "tpcap", "liom": "liom115"}
@@ -155,8 +163,10 @@ def _sample_numpy(family: str, rng, difficulty: float, vehicle: VehicleParams, c
     if family in PUBLIC_FAMILIES:
         cases = public_cases(family)
         return load_scenario(cases[int(rng.integers(len(cases)))])
-    gen, checked = _GENERATORS[family]
     valid = _valid if check is None else check
+    if family == "lot":
+        return _lot(rng, difficulty, vehicle, valid)
+    gen, checked = _GENERATORS[family]
     for _ in range(_MAX_TRIES):
         scen = gen(rng, difficulty, vehicle)
         if scen is not None and (checked or valid(scen, vehicle)):
@@ -164,6 +174,18 @@ def _sample_numpy(family: str, rng, difficulty: float, vehicle: VehicleParams, c
     raise RuntimeError(  # a bug in a generator, not a caller mistake
         f"{family}: no valid scenario in {_MAX_TRIES} draws (difficulty {difficulty})"
     )
+
+
+def _lot(rng, difficulty: float, vehicle: VehicleParams, valid) -> Scenario:
+    """A ``lot`` scene: up to ``20 + 80 difficulty`` parked cars, checked like the others."""
+    from planners.scenes import lot_scenario
+
+    most = max(20, round(20 + 80 * difficulty))
+    for _ in range(_MAX_TRIES):
+        scen = lot_scenario(rng, vehicle=vehicle, n_cars=(20, most))
+        if valid(scen, vehicle):
+            return scen
+    raise RuntimeError(f"lot: no valid scenario in {_MAX_TRIES} draws (difficulty {difficulty})")
 
 
 @functools.lru_cache(maxsize=256)

@@ -72,6 +72,7 @@ import numpy as np
 
 from planners.validation import check_int, check_number
 
+from ..scenarios import FAMILIES
 from .policy import NoisyExpertPolicy
 from .rollout import EpisodeResult, failed_episode, run_episode
 from .workers import Interrupted, TaskError, TaskPool, interruptible
@@ -87,7 +88,7 @@ __all__ = [
 ]
 
 ENV_ID = "TunnelPark-v0"
-DEMO_FAMILIES = ("perpendicular", "parallel", "angled", "cluttered", "tpcap", "liom", "mixed")
+DEMO_FAMILIES = FAMILIES  # every scenario family of the env
 #: what a resumed run must share with the run it continues (report.json keys)
 _IDENTITY = ("family", "difficulty", "noise", "seed", "keep_failed", "expert")
 

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from ..scenarios import FAMILIES
 from .policy import Policy, load_policy
 from .rollout import OUTCOMES, EpisodeResult, failed_episode, run_episode
 from .workers import TaskError, run_tasks
@@ -39,7 +40,7 @@ __all__ = [
     "make_env",
 ]
 
-EVAL_FAMILIES = ("perpendicular", "parallel", "angled", "cluttered", "tpcap", "liom", "mixed")
+EVAL_FAMILIES = FAMILIES  # every scenario family of the env
 
 
 def make_env(policy: Policy, family: str, difficulty: float = 0.5, render_mode=None):
