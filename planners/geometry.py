@@ -35,7 +35,7 @@ __all__ = [
 ]
 
 CHUNK = 256  # rectangles per vectorised batch (bounds memory at CHUNK x edges)
-_PRUNE = 2.0  # m: clearance queries look at features this close to a batch first (exact)
+_PRUNE_RADII = (2.0, 6.0, 18.0)  # m: clearance queries look at features this close first (exact)
 
 
 # ------------------------------------------------------------------------- shapes of the car
@@ -269,18 +269,29 @@ class ObstacleMap:
             best = np.minimum(best, np.maximum(dreg.min(axis=1), 0.0))
         if len(self.p0) == 0:
             return best
-        # Only edges and vertices within _PRUNE of the chunk's bounding box can be the nearest
-        # when the distance found is <= _PRUNE; rectangles with nothing that close are redone
-        # against every edge, so the result stays exact.
-        lo = corners.reshape(-1, 2).min(axis=0) - _PRUNE
-        hi = corners.reshape(-1, 2).max(axis=0) + _PRUNE
-        e_idx = self._edges_near(lo, hi)
-        v_idx = np.nonzero(np.all((self.vertices >= lo) & (self.vertices <= hi), axis=1))[0]
-        obs = self._obstacle_distance(frames, ext, corners, v_idx, e_idx)
-        far = obs > _PRUNE
-        if np.any(far):
+        # Only edges and vertices within r of the rectangles' bounding box can be the nearest
+        # when the distance found is <= r; rectangles with nothing that close are redone with
+        # the next radius, and at last against every edge, so the result stays exact (the same
+        # value: the least of the same per-feature distances).
+        obs = np.full(len(frames), np.inf)
+        todo = np.arange(len(frames))
+        for r in _PRUNE_RADII:
+            c = corners[todo].reshape(-1, 2)
+            lo = c.min(axis=0) - r
+            hi = c.max(axis=0) + r
+            e_idx = self._edges_near(lo, hi)
+            v_idx = np.nonzero(np.all((self.vertices >= lo) & (self.vertices <= hi), axis=1))[0]
+            d = self._obstacle_distance(frames[todo], ext[todo], corners[todo], v_idx, e_idx)
+            done = d <= r
+            obs[todo[done]] = d[done]
+            todo = todo[~done]
+            if todo.size == 0:
+                break
+        if todo.size:
             every = np.arange(len(self.p0))
-            obs[far] = self._obstacle_distance(frames[far], ext[far], corners[far], every, every)
+            obs[todo] = self._obstacle_distance(
+                frames[todo], ext[todo], corners[todo], every, every
+            )
         return np.minimum(best, obs)
 
     def _obstacle_distance(self, frames, ext, corners, v_idx, e_idx):
@@ -307,6 +318,26 @@ class ObstacleMap:
         return self.rects_clearance(poses, np.array(vehicle.body_box()))
 
     # -------------------------------------------------------------- points
+    def _unsigned_point_distance(self, p: np.ndarray) -> np.ndarray:
+        """Distance from points (K, 2) to the nearest edge, looking at near edges first (the
+        same pruning as the rectangle clearance: exact)."""
+        d = np.full(len(p), np.inf)
+        todo = np.arange(len(p))
+        for r in _PRUNE_RADII:
+            q = p[todo]
+            idx = self._edges_near(q.min(axis=0) - r, q.max(axis=0) + r)
+            if len(idx):
+                dq = _points_to_segments(q[:, None, :], self.p0[idx], self.p1[idx])[:, 0, :]
+                dq = dq.min(axis=1)
+                done = dq <= r
+                d[todo[done]] = dq[done]
+                todo = todo[~done]
+            if todo.size == 0:
+                return d
+        q = p[todo]
+        d[todo] = _points_to_segments(q[:, None, :], self.p0, self.p1)[:, 0, :].min(axis=1)
+        return d
+
     def point_distance(self, points: np.ndarray) -> np.ndarray:
         """Signed distance of points (..., 2) to the obstacles and region edge (negative inside)."""
         pts = np.asarray(points, dtype=float)
@@ -317,9 +348,12 @@ class ObstacleMap:
             p = flat[sl]
             d = np.full(len(p), np.inf)
             if len(self.p0):
-                d = _points_to_segments(p[:, None, :], self.p0, self.p1)[:, 0, :].min(axis=1)
-                inside = self._points_in_polygons(p, np.arange(len(self.p0)))
-                d = np.where(inside, -d, d)
+                d = self._unsigned_point_distance(p)
+                lo, hi = p.min(axis=0), p.max(axis=0)
+                near = np.all(self.poly_hi >= lo, axis=1) & np.all(self.poly_lo <= hi, axis=1)
+                if np.any(near):
+                    inside = self._points_in_polygons(p, np.nonzero(near[self.owner])[0])
+                    d = np.where(inside, -d, d)
             if self.use_region:
                 r = self.region
                 dreg = np.minimum.reduce(

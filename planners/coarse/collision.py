@@ -16,6 +16,7 @@ import numpy as np
 from ..datatypes import Scenario
 from ..geometry import ObstacleMap, clip_segments
 from ..vehicle import VehicleParams
+from .raster import distance_transform
 
 __all__ = ["DistanceField", "CarChecker"]
 
@@ -31,8 +32,6 @@ class DistanceField:
     """
 
     def __init__(self, scenario: Scenario, resolution: float = 0.1):
-        from scipy import ndimage
-
         h = float(resolution)
         self.h = h
         self._inv_h = 1.0 / h
@@ -41,11 +40,9 @@ class DistanceField:
         nx = max(1, math.ceil((x1 - x0) / h))
         ny = max(1, math.ceil((y1 - y0) / h))
         self.shape = (ny, nx)
-        occ = np.zeros((ny, nx), dtype=bool)
-        for poly in scenario.obstacles:
-            self._rasterise(occ, poly)
+        occ = self._rasterise_all(ny, nx, scenario.obstacles)
         if occ.any():
-            self.edt = ndimage.distance_transform_edt(~occ) * h
+            self.edt = distance_transform(occ) * h
         else:
             self.edt = np.full((ny, nx), np.inf)
         self.lo_err = (math.sqrt(2.0) + 0.125) * h
@@ -61,6 +58,7 @@ class DistanceField:
         return iy, ix
 
     def _rasterise(self, occ: np.ndarray, poly: np.ndarray) -> None:
+        """Mark one polygon's cells (the per-polygon reference of :meth:`_rasterise_all`)."""
         h = self.h
         x0, y0 = self.region[0], self.region[1]
         ny, nx = occ.shape
@@ -95,6 +93,71 @@ class DistanceField:
         np.add.at(tog, (rows, col), 1)
         inside = (np.cumsum(tog, axis=1)[:, :nx] % 2) == 1
         occ[r0 : r1 + 1] |= inside
+
+    def _rasterise_all(self, ny: int, nx: int, polys) -> np.ndarray:
+        """The occupied cells of all polygons at once (the cells :meth:`_rasterise` marks)."""
+        occ = np.zeros((ny, nx), dtype=bool)
+        polys = [np.asarray(p, dtype=float) for p in polys]
+        if not polys:
+            return occ
+        h = self.h
+        x0, y0 = self.region[0], self.region[1]
+        a = np.concatenate(polys)
+        b = np.concatenate([np.roll(p, -1, axis=0) for p in polys])
+        # boundary: samples every h/4 along each edge (t = j / k as in _rasterise)
+        seg = np.hypot(*(b - a).T)
+        n = np.maximum(1, np.ceil(seg / (0.25 * h)).astype(int))
+        start = np.cumsum(n + 1) - (n + 1)
+        j = np.arange(int((n + 1).sum())) - np.repeat(start, n + 1)
+        t = j / np.repeat(n, n + 1)
+        ea = np.repeat(a, n + 1, axis=0)
+        eb = np.repeat(b, n + 1, axis=0)
+        pts = ea + t[:, None] * (eb - ea)
+        ix = np.floor((pts[:, 0] - x0) / h).astype(np.int64)
+        iy = np.floor((pts[:, 1] - y0) / h).astype(np.int64)
+        ok = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+        occ[iy[ok], ix[ok]] = True
+        # interior: scanline parity over cell centres, per polygon and row ("virtual rows")
+        ne = np.array([len(p) for p in polys])
+        e0 = np.cumsum(ne) - ne  # first edge of each polygon
+        ylo = np.array([p[:, 1].min() for p in polys])
+        yhi = np.array([p[:, 1].max() for p in polys])
+        r0 = np.maximum(0, np.floor((ylo - y0) / h - 0.5)).astype(np.int64)
+        r1 = np.minimum(ny - 1, np.ceil((yhi - y0) / h - 0.5)).astype(np.int64)
+        nrow = np.maximum(0, r1 - r0 + 1)
+        if nrow.sum() == 0:
+            return occ
+        vpoly = np.repeat(np.arange(len(polys)), nrow)
+        vrow = np.arange(int(nrow.sum())) - np.repeat(np.cumsum(nrow) - nrow, nrow) + r0[vpoly]
+        # every (virtual row, edge of its polygon) pair
+        npair = ne[vpoly]
+        pv = np.repeat(np.arange(len(vpoly)), npair)
+        pe = np.arange(int(npair.sum())) - np.repeat(np.cumsum(npair) - npair, npair)
+        pe = pe + e0[vpoly[pv]]
+        yc = y0 + (vrow[pv] + 0.5) * h
+        ay, by = a[pe, 1], b[pe, 1]
+        cross = (ay > yc) != (by > yc)
+        pv, pe, yc, ay, by = pv[cross], pe[cross], yc[cross], ay[cross], by[cross]
+        if pv.size == 0:
+            return occ
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xi = a[pe, 0] + (yc - ay) * (b[pe, 0] - a[pe, 0]) / (by - ay)
+        col = np.clip(np.floor((xi - x0) / h - 0.5).astype(np.int64) + 1, 0, nx)
+        # the toggles of each virtual row in order: cells [c1, c2), [c3, c4), ... are inside
+        order = np.lexsort((col, pv))
+        pv, col = pv[order], col[order]
+        first = np.r_[True, pv[1:] != pv[:-1]]
+        rank = np.arange(pv.size) - np.maximum.accumulate(np.where(first, np.arange(pv.size), 0))
+        opens = rank % 2 == 0
+        last = np.r_[pv[1:] != pv[:-1], True]
+        lo = col[opens]
+        hi = np.where(last[opens], nx, np.r_[col[1:], nx][opens])
+        rows = vrow[pv[opens]]
+        diff = np.zeros((ny, nx + 1), dtype=np.int32)
+        np.add.at(diff, (rows, lo), 1)
+        np.add.at(diff, (rows, hi), -1)
+        occ |= np.cumsum(diff, axis=1)[:, :nx] > 0
+        return occ
 
     def _region_distance(self, pts):
         x0, y0, x1, y1 = self.region

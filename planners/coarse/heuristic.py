@@ -16,6 +16,7 @@ from ..datatypes import Scenario
 from ..vehicle import VehicleParams
 from .collision import DistanceField
 from .config import HybridAStarConfig
+from .raster import grid_distances
 from .reeds_shepp import rs_length_one
 
 __all__ = ["GridDistance", "GridHeuristic", "rs_heuristic"]
@@ -81,9 +82,6 @@ class GridHeuristic:
         )
         if key in self._cache:
             return self._cache[key]
-        from scipy.sparse import coo_matrix
-        from scipy.sparse.csgraph import dijkstra
-
         cfg, v, fld = self.config, self.vehicle, self.field
         x0, y0, x1, y1 = self.region
         hr = cfg.heuristic_resolution
@@ -116,28 +114,8 @@ class GridHeuristic:
         ti = min(nx - 1, max(0, int((target[0] - x0) / hr)))
         tj = min(ny - 1, max(0, int((target[1] - y0) / hr)))
         reach_free[tj, ti] = guide_free[tj, ti] = True
-        idx = np.arange(nx * ny).reshape(ny, nx)
-
-        def grid_distance(free: np.ndarray) -> np.ndarray:
-            rows, cols, wts = [], [], []
-            for dj, di in ((0, 1), (1, 0), (1, 1), (1, -1)):
-                sa = (slice(max(0, -dj), ny - max(0, dj)), slice(max(0, -di), nx - max(0, di)))
-                sb = (slice(max(0, dj), ny - max(0, -dj)), slice(max(0, di), nx - max(0, -di)))
-                m = free[sa] & free[sb]
-                rows.append(idx[sa][m])
-                cols.append(idx[sb][m])
-                wts.append(np.full(int(m.sum()), hr * math.hypot(dj, di)))
-            r = np.concatenate(rows)
-            c = np.concatenate(cols)
-            w = np.concatenate(wts)
-            graph = coo_matrix(
-                (np.concatenate([w, w]), (np.concatenate([r, c]), np.concatenate([c, r]))),
-                shape=(nx * ny, nx * ny),
-            ).tocsr()
-            return dijkstra(graph, directed=True, indices=int(idx[tj, ti])).reshape(ny, nx)
-
-        reach = grid_distance(reach_free)
-        guide = grid_distance(guide_free)
+        reach = grid_distances(reach_free, (tj, ti), hr)
+        guide = grid_distances(guide_free, (tj, ti), hr)
         ri = min(nx - 1, max(0, int((root[0] - x0) / hr)))
         rj = min(ny - 1, max(0, int((root[1] - y0) / hr)))
         if math.isfinite(guide[rj, ri]):

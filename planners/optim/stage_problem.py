@@ -152,7 +152,7 @@ class StageProblem:
         nx_list, nu_list, ng_list = [], [], []
 
         # One stage of each part as a CasADi Function, called once per stage: the NLP graph is
-        # built in C++ rather than element by element in Python (builds 5-10x faster).
+        # built in C++ rather than element by element in Python.
         s_sym = ca.SX.sym("s", NX)
         u_sym = ca.SX.sym("u", NU)
         dt_sym = s_sym[5] / n
@@ -275,13 +275,26 @@ class StageProblem:
                 ),
             }
         self._opts = opts
-        self.solver = ca.nlpsol("ocp", settings.name, nlp, opts)
+        self._nlp = nlp
+        self._sx_solver: ca.Function | None = None
+        self.solver: ca.Function | None = None
         self.compiled = False
         self.library: str | None = None
         self.codegen_message = ""
-        if settings.codegen != "off" and not settings.jit:
-            self.use_compiled(compile=settings.codegen == "compile")
+        # with compiled code in the cache, the solver over the expression graph is never built
+        if (
+            settings.codegen == "off"
+            or settings.jit
+            or not self.use_compiled(compile=settings.codegen == "compile")
+        ):
+            self.solver = self._graph_solver()
         self.build_time = time.perf_counter() - t0
+
+    def _graph_solver(self) -> ca.Function:
+        """The solver over the NLP's expression graph (built on first use)."""
+        if self._sx_solver is None:
+            self._sx_solver = ca.nlpsol("ocp", self.settings.name, self._nlp, self._opts)
+        return self._sx_solver
 
     # ---------------------------------------------------------------------- compiled code
     def library_key(self) -> str:
@@ -298,7 +311,7 @@ class StageProblem:
             key = self.library_key()
             lib = codegen.cached_library(key, directory)
             if lib is None and compile:
-                lib = codegen.compile_library(self.solver, key, directory)
+                lib = codegen.compile_library(self._graph_solver(), key, directory)
             if lib is None:
                 self.codegen_message = "no compiled library in the cache"
                 return False
