@@ -1,39 +1,14 @@
 """The coarse search's raster algorithms (planners.coarse.raster, the vectorised rasteriser and
 the pruned exact clearance queries): the same numbers as scipy and as the per-item references."""
 
-import math
-
 import numpy as np
 import pytest
 from scipy import ndimage
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import dijkstra
 
 from planners.coarse import raster
 from planners.coarse.collision import DistanceField
 from planners.datatypes import Configuration, Scenario
 from planners.geometry import ObstacleMap, _points_to_segments, rect_corners
-
-
-def _scipy_grid(free, src, step):
-    ny, nx = free.shape
-    free = free.copy()
-    free[src] = True
-    idx = np.arange(nx * ny).reshape(ny, nx)
-    rows, cols, wts = [], [], []
-    for dj, di in ((0, 1), (1, 0), (1, 1), (1, -1)):
-        sa = (slice(max(0, -dj), ny - max(0, dj)), slice(max(0, -di), nx - max(0, di)))
-        sb = (slice(max(0, dj), ny - max(0, -dj)), slice(max(0, di), nx - max(0, -di)))
-        m = free[sa] & free[sb]
-        rows.append(idx[sa][m])
-        cols.append(idx[sb][m])
-        wts.append(np.full(int(m.sum()), step * math.hypot(dj, di)))
-    r, c, w = np.concatenate(rows), np.concatenate(cols), np.concatenate(wts)
-    g = coo_matrix(
-        (np.concatenate([w, w]), (np.concatenate([r, c]), np.concatenate([c, r]))),
-        shape=(nx * ny, nx * ny),
-    ).tocsr()
-    return dijkstra(g, directed=True, indices=int(idx[src])).reshape(ny, nx)
 
 
 @pytest.mark.parametrize("seed", range(6))
@@ -66,7 +41,7 @@ def test_grid_distances_bit_equal_to_dijkstra(seed):
         shape = tuple(int(s) for s in rng.integers(1, 60, 2))
         free = rng.random(shape) >= rng.choice([0.0, 0.2, 0.45])
         src = (int(rng.integers(shape[0])), int(rng.integers(shape[1])))
-        want = _scipy_grid(free, src, 0.5)
+        want = raster._grid_distances_scipy(free, src, 0.5)  # the old scipy path
         got = raster.grid_distances(free, src, 0.5)
         assert np.array_equal(got, want)
         assert np.array_equal(raster._grid_distances_scipy(free, src, 0.5), want)

@@ -201,18 +201,6 @@ class HybridAStar:
         )
         return SearchResult(result.status, result.path, info["expansions"], result.message, info)
 
-    def _merge(self, result: SearchResult, others, checker, t0, trees=None) -> SearchResult:
-        if trees:
-            self.last_trees = {fg: t.poses[: t.count].copy() for fg, t in trees.items()}
-        info = dict(result.info)
-        info.update(
-            expansions=result.expansions + sum(o.expansions for o in others),
-            poses_checked=checker.n_checked,
-            exact_checks=checker.n_exact,
-            search_time=time.perf_counter() - t0,
-        )
-        return SearchResult(result.status, result.path, info["expansions"], result.message, info)
-
     def _postprocess(self, result: SearchResult, deadline: float) -> SearchResult:
         """Reeds-Shepp shortcuts on a found path (see :meth:`Shortcutter.postprocess`)."""
         return self.shortcuts.postprocess(result, deadline)
