@@ -39,6 +39,9 @@ family                    what is sampled
 the ends of each range. Random jitter is kept inside the slot margins, so that the goal
 clearance is never below ``GOAL_CLEARANCE`` and the start clearance never below
 ``START_CLEARANCE``.
+
+(A little over 600 lines: the four generators are the reference the compiled twins in
+:mod:`tunnelpark_gym.vector.scene_kernels` are checked against, and read best side by side.)
 """
 
 from __future__ import annotations
