@@ -366,3 +366,30 @@ def test_dagger_stopped_in_a_round_keeps_the_rounds_before(tmp_path):
         assert (out / name).is_file(), name
     assert Demonstrations.load(out / "data.npz").n_episodes == 6
     assert not (out / "final.zip").exists()
+
+
+def _wrapped_stop():
+    """What a Ctrl-C inside a compiled call looks like: a SystemError caused by the stop."""
+    try:
+        raise KeyboardInterrupt
+    except KeyboardInterrupt as stop:
+        raise SystemError("CPUDispatcher(...) returned a result with an exception set") from stop
+
+
+def test_a_stop_inside_compiled_code_stays_a_stop_not_a_task_error():
+    from planners.interrupts import reraise_interrupt
+    from tunnelpark_gym.learning import workers
+
+    with pytest.raises(SystemError) as caught:
+        _wrapped_stop()
+    with pytest.raises(KeyboardInterrupt):
+        reraise_interrupt(caught.value)
+    assert reraise_interrupt(ValueError("an ordinary failure")) is None
+
+    def task(state, payload):
+        _wrapped_stop()
+
+    with pytest.raises(KeyboardInterrupt):
+        workers._call(task, None, 0)
+    err = workers._call(lambda s, p: 1 / 0, None, 0)
+    assert isinstance(err, workers.TaskError) and "ZeroDivisionError" in err.message

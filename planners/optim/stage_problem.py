@@ -37,6 +37,7 @@ import casadi as ca
 import numpy as np
 
 from ..datatypes import PlanStatus, Trajectory
+from ..interrupts import reraise_interrupt
 from ..kinematics import bicycle_rhs
 from ..vehicle import VehicleParams
 from . import codegen
@@ -399,6 +400,7 @@ class StageProblem:
             cpu_time = time.process_time() - c0
             stats = solver.stats()
         except Exception as exc:  # CasADi raises RuntimeError for evaluation errors
+            reraise_interrupt(exc)  # ... but a Ctrl-C during the solve stays a stop
             return OcpSolution(
                 PlanStatus.OCP_FAILED,
                 None,

@@ -37,7 +37,7 @@ from planners.validation import check_number
 
 from .data import ENV_ID, Demonstrations, mix_seed
 from .policy import Policy
-from .workers import TaskError, TaskPool
+from .workers import TaskError, TaskPool, reraise_interrupt
 
 __all__ = [
     "OUTCOMES",
@@ -239,6 +239,7 @@ def run_episode(
         res.states = st if keep_states else None
         res.transitions = trans
     except Exception as exc:  # an episode that raises is an outcome, reported with its message
+        reraise_interrupt(exc)  # ... but a Ctrl-C inside compiled code stays a stop
         res.outcome = "error"
         res.error = f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=4)}"
     res.wall_time = time.perf_counter() - t_wall

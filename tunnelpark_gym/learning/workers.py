@@ -38,6 +38,7 @@ import traceback
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from planners.interrupts import reraise_interrupt
 from planners.validation import check_choice, check_int, check_number
 
 __all__ = [
@@ -48,6 +49,7 @@ __all__ = [
     "ray_available",
     "BACKENDS",
     "interruptible",
+    "reraise_interrupt",
 ]
 
 BACKENDS = ("local", "ray")
@@ -110,6 +112,7 @@ def _call(fn, state, payload):
     try:
         return fn(state, payload)
     except Exception as exc:  # reported per task; the run goes on
+        reraise_interrupt(exc)
         return TaskError(f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=6)}")
 
 
