@@ -1,6 +1,8 @@
 """The coarse search's raster algorithms (planners.coarse.raster, the vectorised rasteriser and
 the pruned exact clearance queries): the same numbers as scipy and as the per-item references."""
 
+import math
+
 import numpy as np
 import pytest
 from scipy import ndimage
@@ -72,6 +74,44 @@ def _scenario(polys):
     )
 
 
+def _rasterise_one(fld, occ: np.ndarray, poly: np.ndarray) -> None:
+    """The per-polygon rasteriser DistanceField used before ``_rasterise_all``: the reference."""
+    h = fld.h
+    x0, y0 = fld.region[0], fld.region[1]
+    ny, nx = occ.shape
+    a = poly
+    b = np.roll(poly, -1, axis=0)
+    # boundary: samples every h/4 along each edge
+    seg = np.hypot(*(b - a).T)
+    n = np.maximum(1, np.ceil(seg / (0.25 * h)).astype(int))
+    t = np.concatenate([np.arange(k + 1) / k for k in n])
+    ea = np.repeat(a, n + 1, axis=0)
+    eb = np.repeat(b, n + 1, axis=0)
+    pts = ea + t[:, None] * (eb - ea)
+    ix = np.floor((pts[:, 0] - x0) / h).astype(np.int64)
+    iy = np.floor((pts[:, 1] - y0) / h).astype(np.int64)
+    ok = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+    occ[iy[ok], ix[ok]] = True
+    # interior: scanline parity over cell centres
+    r0 = max(0, math.floor((poly[:, 1].min() - y0) / h - 0.5))
+    r1 = min(ny - 1, math.ceil((poly[:, 1].max() - y0) / h - 0.5))
+    if r1 < r0:
+        return
+    yc = y0 + (np.arange(r0, r1 + 1) + 0.5) * h
+    ay, by = a[:, 1][None, :], b[:, 1][None, :]
+    cross = (ay > yc[:, None]) != (by > yc[:, None])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xi = a[:, 0][None, :] + (yc[:, None] - ay) * (b[:, 0] - a[:, 0])[None, :] / (by - ay)
+    rows, cols = np.nonzero(cross)
+    if len(rows) == 0:
+        return
+    col = np.clip(np.floor((xi[rows, cols] - x0) / h - 0.5).astype(np.int64) + 1, 0, nx)
+    tog = np.zeros((r1 - r0 + 1, nx + 1), dtype=np.int64)
+    np.add.at(tog, (rows, col), 1)
+    inside = (np.cumsum(tog, axis=1)[:, :nx] % 2) == 1
+    occ[r0 : r1 + 1] |= inside
+
+
 def test_rasterise_all_marks_the_cells_of_the_per_polygon_rasteriser():
     rng = np.random.default_rng(7)
     for n in (1, 5, 40):
@@ -80,7 +120,7 @@ def test_rasterise_all_marks_the_cells_of_the_per_polygon_rasteriser():
         ny, nx = fld.shape
         ref = np.zeros((ny, nx), dtype=bool)
         for p in polys:
-            fld._rasterise(ref, p)
+            _rasterise_one(fld, ref, p)
         assert np.array_equal(fld._rasterise_all(ny, nx, polys), ref)
 
 

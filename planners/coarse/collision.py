@@ -57,45 +57,8 @@ class DistanceField:
         iy = np.minimum(np.maximum(iy, 0), self.shape[0] - 1)
         return iy, ix
 
-    def _rasterise(self, occ: np.ndarray, poly: np.ndarray) -> None:
-        """Mark one polygon's cells (the per-polygon reference of :meth:`_rasterise_all`)."""
-        h = self.h
-        x0, y0 = self.region[0], self.region[1]
-        ny, nx = occ.shape
-        a = poly
-        b = np.roll(poly, -1, axis=0)
-        # boundary: samples every h/4 along each edge
-        seg = np.hypot(*(b - a).T)
-        n = np.maximum(1, np.ceil(seg / (0.25 * h)).astype(int))
-        t = np.concatenate([np.arange(k + 1) / k for k in n])
-        ea = np.repeat(a, n + 1, axis=0)
-        eb = np.repeat(b, n + 1, axis=0)
-        pts = ea + t[:, None] * (eb - ea)
-        ix = np.floor((pts[:, 0] - x0) / h).astype(np.int64)
-        iy = np.floor((pts[:, 1] - y0) / h).astype(np.int64)
-        ok = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
-        occ[iy[ok], ix[ok]] = True
-        # interior: scanline parity over cell centres
-        r0 = max(0, math.floor((poly[:, 1].min() - y0) / h - 0.5))
-        r1 = min(ny - 1, math.ceil((poly[:, 1].max() - y0) / h - 0.5))
-        if r1 < r0:
-            return
-        yc = y0 + (np.arange(r0, r1 + 1) + 0.5) * h
-        ay, by = a[:, 1][None, :], b[:, 1][None, :]
-        cross = (ay > yc[:, None]) != (by > yc[:, None])
-        with np.errstate(divide="ignore", invalid="ignore"):
-            xi = a[:, 0][None, :] + (yc[:, None] - ay) * (b[:, 0] - a[:, 0])[None, :] / (by - ay)
-        rows, cols = np.nonzero(cross)
-        if len(rows) == 0:
-            return
-        col = np.clip(np.floor((xi[rows, cols] - x0) / h - 0.5).astype(np.int64) + 1, 0, nx)
-        tog = np.zeros((r1 - r0 + 1, nx + 1), dtype=np.int64)
-        np.add.at(tog, (rows, col), 1)
-        inside = (np.cumsum(tog, axis=1)[:, :nx] % 2) == 1
-        occ[r0 : r1 + 1] |= inside
-
     def _rasterise_all(self, ny: int, nx: int, polys) -> np.ndarray:
-        """The occupied cells of all polygons at once (the cells :meth:`_rasterise` marks)."""
+        """The occupied cells of all polygons: boundary samples every h/4, interior by scanline parity."""
         occ = np.zeros((ny, nx), dtype=bool)
         polys = [np.asarray(p, dtype=float) for p in polys]
         if not polys:
@@ -104,7 +67,7 @@ class DistanceField:
         x0, y0 = self.region[0], self.region[1]
         a = np.concatenate(polys)
         b = np.concatenate([np.roll(p, -1, axis=0) for p in polys])
-        # boundary: samples every h/4 along each edge (t = j / k as in _rasterise)
+        # boundary: samples every h/4 along each edge (t = j / k)
         seg = np.hypot(*(b - a).T)
         n = np.maximum(1, np.ceil(seg / (0.25 * h)).astype(int))
         start = np.cumsum(n + 1) - (n + 1)

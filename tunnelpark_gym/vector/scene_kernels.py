@@ -149,10 +149,9 @@ def _row_along(r, start, direction, extent, occupancy, kerb_y, max_width, first_
 
 
 @_jit
-def _row_of_bays(
-    r, n_side, bay_width, depth, mouth_y, inward, occupancy, skip_centre, lateral_room, out, k
-):
-    """``scenarios._row_of_bays`` appended to ``out[:k]``: ``(out, new count)``."""
+def _bay_cars(r, n_side, occupancy, bay_width, skip_centre):
+    """The draws of a row of ``2 n_side + 1`` bays' parked cars, in the numpy generators'
+    order: present, length, width, lateral and gap fractions, heading jitter."""
     n = 2 * n_side + 1
     present = random_n(r, n) <= occupancy
     if skip_centre:
@@ -162,6 +161,16 @@ def _row_of_bays(
     lat = uniform_n(r, -1.0, 1.0, n)
     g = random_n(r, n)
     hdg = uniform_n(r, -0.03, 0.03, n)
+    return present, length, width, lat, g, hdg
+
+
+@_jit
+def _row_of_bays(
+    r, n_side, bay_width, depth, mouth_y, inward, occupancy, skip_centre, lateral_room, out, k
+):
+    """``scenarios._row_of_bays`` appended to ``out[:k]``: ``(out, new count)``."""
+    n = 2 * n_side + 1
+    present, length, width, lat, g, hdg = _bay_cars(r, n_side, occupancy, bay_width, skip_centre)
     cx = np.empty(n)
     cy = np.empty(n)
     heading = np.empty(n)
@@ -273,13 +282,7 @@ def _angled(r, d, kn, veh, meta, out):
     into = -alpha
     ux, uy = math.cos(into), math.sin(into)
     n = 2 * n_side + 1
-    present = random_n(r, n) <= occ
-    present[n_side] = False
-    length = uniform_n(r, 4.2, 4.9, n)
-    width = np.minimum(uniform_n(r, 1.75, 1.95, n), bay - 0.3)
-    lat = uniform_n(r, -1.0, 1.0, n)
-    g = random_n(r, n)
-    hdg = uniform_n(r, -0.03, 0.03, n)
+    present, length, width, lat, g, hdg = _bay_cars(r, n_side, occ, bay, True)
     cx = np.empty(n)
     cy = np.empty(n)
     heading = np.empty(n)
