@@ -1,13 +1,20 @@
-"""Planner versus policies on the same seeded TunnelPark scenarios.
+"""Planner versus policies on the same seeded TunnelPark scenarios and on your own case files.
 
     python -m experiments.evaluate --policy planner|random|bc|dagger|PATH [...]
-        --family F [F ...] --episodes N --seed S [--difficulty 0.5] [--workers K]
-        [--ray ADDRESS] [--out DIR] [--json] [--video] [--video-episodes 2] [--overwrite]
-        [--config FILE] [--no-progress]
+        [--family F [F ...] --episodes N] [--cases DIR_OR_FILE [...]] --seed S
+        [--difficulty 0.5] [--max-episode-steps 600] [--workers K] [--ray ADDRESS]
+        [--out DIR] [--json] [--video] [--video-episodes 2] [--overwrite] [--config FILE]
+        [--no-progress]
 
 Episode i of every (policy, family) resets the env with seed S + i, so all policies meet the
-same scenarios. The planner expert (``planner``) is always evaluated and is the first row: the
-reference. Per policy and family: success, collision, time-out and expert-failure rates (the
+same scenarios. ``--cases``: TPCAP-format case files (a folder: every ``*.csv`` in it, in
+natural order; files; or a shipped set by name, ``tpcap``, ``liom``, ``lot``), each case
+driven once by every policy from the case's start (case k of a set with seed S + k); a
+folder's cases are a "family" named after the folder, files given one by one the family
+``cases``, and each episode's ``scenario`` is its file's name. ``--family``, ``--cases`` or
+both. ``--max-episode-steps N``: the step limit of every episode (default: the registration's
+600, 60 s; long episodes in big lots need more). The planner expert (``planner``) is always
+evaluated and is the first row: the reference. Per policy and family: success, collision, time-out and expert-failure rates (the
 planner's first plan failed; the episode is an expert failure, never dropped), mean time to
 park (s, over successes), path length (m), gear changes, final position (m) and heading (rad)
 error, and the compute time per decision (median / p95, ms; for the expert also the tracking
@@ -20,7 +27,8 @@ episode), ``rates.png`` (the rates per family) and ``trajectories_<family>.png``
 path on the first scenarios), and with ``--video`` ``videos/<policy>/<family>/`` (RecordVideo
 MP4s when moviepy is installed, ``pip install 'tunnelpark[video]'``; PNG strips otherwise; the
 expert's plan and tunnels are drawn as overlays). An unknown policy, a file that is not a
-model, or an unknown family stops the program at once with a message naming it (exit code 2).
+model, an unknown family, or a missing, empty or unreadable case path stops the program at
+once with one line naming it (exit code 2). Videos cover the ``--family`` episodes.
 ``--config FILE``: settings from a TOML file (flags override it); with ``--out`` the resolved
 settings go to ``DIR/settings.toml``. The work is :mod:`tunnelpark_gym.learning.evaluation`'s.
 """
@@ -38,6 +46,7 @@ from pathlib import Path
 from tunnelpark_gym.learning.config import add_config_argument, parse_args, write_settings
 from tunnelpark_gym.learning.evaluation import (
     EVAL_FAMILIES,
+    case_sets,
     check_family,
     evaluate,
     json_ready,
@@ -78,12 +87,19 @@ def build_parser() -> argparse.ArgumentParser:
         default=["planner"],
         help="planner, random, bc, dagger, or an SB3 model .zip (the planner is always included)",
     )
+    ap.add_argument("--family", nargs="+", help=f"scenario families: {EVAL_FAMILIES}")
     ap.add_argument(
-        "--family", nargs="+", required=True, help=f"scenario families: {EVAL_FAMILIES}"
-    )
-    ap.add_argument("--episodes", type=int, required=True, help="episodes per policy and family")
-    ap.add_argument("--seed", type=int, default=0, help="episode i uses seed SEED + i")
+        "--cases", nargs="+", metavar="DIR_OR_FILE",
+        help="TPCAP-format case files: folders (every *.csv), files, or the shipped sets "
+        "tpcap, liom, lot; each case once per policy, from its start",
+    )  # fmt: skip
+    ap.add_argument("--episodes", type=int, help="episodes per policy and family (--family)")
+    ap.add_argument("--seed", type=int, default=0, help="episode i (case i) uses seed SEED + i")
     ap.add_argument("--difficulty", type=float, default=0.5, help="scenario difficulty in [0, 1]")
+    ap.add_argument(
+        "--max-episode-steps", type=int, default=None, metavar="N",
+        help="step limit of every episode (default: the registration's 600)",
+    )  # fmt: skip
     ap.add_argument(
         "--workers", type=int, default=None,
         help="worker processes (default 1), or Ray actors (default: every CPU)",
@@ -103,14 +119,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     try:
         args = parse_args(parser, argv)
-        if args.episodes < 1:
+        if not args.family and not args.cases:
+            raise ValueError("give --family, --cases or both")
+        if args.family and args.episodes is None:
+            raise ValueError("--family needs --episodes")
+        if args.episodes is not None and args.episodes < 1:
             raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
+        if args.max_episode_steps is not None and args.max_episode_steps < 1:
+            raise ValueError(f"--max-episode-steps must be >= 1, got {args.max_episode_steps}")
         if args.workers is not None and args.workers < 1:
             raise ValueError(f"--workers must be >= 1, got {args.workers}")
         if not 0.0 <= args.difficulty <= 1.0:
             raise ValueError(f"--difficulty must be in [0, 1], got {args.difficulty}")
-        for fam in args.family:
+        families = list(args.family or [])
+        for fam in families:
             check_family(fam)
+        sets = case_sets(args.cases, taken=families) if args.cases else []
         if args.video and args.out is None:
             raise ValueError("--video needs --out")
         specs = list(dict.fromkeys(["planner", *[p for p in args.policy if p != "expert"]]))
@@ -119,17 +143,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, PolicyUnavailable) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    seeds = list(range(args.seed, args.seed + args.episodes))
+    seeds = list(range(args.seed, args.seed + args.episodes)) if families else []
     workers = args.workers if (args.workers is not None or args.ray) else 1
     try:
         results = evaluate(
             specs,
-            args.family,
+            families,
             seeds,
             args.difficulty,
             workers,
             args.ray,
             progress=not args.no_progress,
+            cases=sets,
+            case_seed=args.seed,
+            max_episode_steps=args.max_episode_steps,
         )
     except Interrupted as stop:
         print(
@@ -147,14 +174,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     else:
         print(table)
     errors = [r for r in results if r.outcome == "error"]
+    case_labels = {c.label for c in sets}
     for r in errors[:5]:
         first = (r.error or "").splitlines()[0] if r.error else ""
-        print(f"note: {r.policy} / {r.family} / seed {r.seed} failed: {first}", file=sys.stderr)
+        where = r.scenario if r.family in case_labels else f"seed {r.seed}"
+        print(f"note: {r.policy} / {r.family} / {where} failed: {first}", file=sys.stderr)
     if args.out is not None:
-        write_outputs(args.out, rows, results, policies, args.difficulty)
-        if args.video:
+        write_outputs(args.out, rows, results, policies, args.difficulty, sets)
+        if args.video and families:
             record_videos(
-                args.out, policies, args.family, seeds[: args.video_episodes], args.difficulty
+                args.out, policies, families, seeds[: args.video_episodes], args.difficulty
             )
         write_settings(args.out / "settings.toml", parser, args, note=_command(argv))
         print(f"wrote {args.out}", file=sys.stderr)

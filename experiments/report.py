@@ -1,8 +1,11 @@
-"""The comparison report: planner, BC, DAgger, RL baselines and random on held-out scenarios.
+"""The comparison report: planner, BC, DAgger, RL policies and random on held-out scenarios,
+at several difficulties and on out-of-distribution case sets (the generalisation table).
 
     python -m experiments.report --out DIR --episodes N --seed S
-        [--families perpendicular parallel angled cluttered] [--bc bc] [--dagger dagger]
-        [--ppo RUN] [--ppo-bc RUN] [--sac-her RUN] [--no-random] [--difficulty 0.5]
+        [--families perpendicular parallel angled cluttered] [--difficulties 0.5 0.9]
+        [--cases-sets tpcap liom DIR ...] [--bc bc] [--dagger dagger] [--rl RUN|MODEL|NAME]
+        [--rl-ft RUN|MODEL|NAME] [--generalist RUN|MODEL|NAME] [--ppo RUN] [--ppo-bc RUN]
+        [--sac-her RUN] [--rl-curve RUN_DIR] [--no-random] [--max-episode-steps N]
         [--workers K] [--overwrite] [--no-progress]
 
 Every policy meets the same scenarios: episode i of every family resets the env with seed
@@ -12,23 +15,41 @@ second evaluation loop here). Held out: the seeds must lie below
 documented ``generate_demos`` commands draws its scenarios, and the data seeds recorded in each
 learned policy's JSON are checked against them (an overlap stops the report).
 
-``--bc`` / ``--dagger``: a model path or a shipped name (default: the shipped ``bc`` and
-``dagger``). ``--ppo``, ``--ppo-bc`` (PPO fine-tuned from BC) and ``--sac-her``: a
-``train_rl`` output folder (its ``model.zip`` and ``run.json``, whose step budget labels the
-row) or a model file; rows without a model are left out and said so.
+Every family is evaluated at every ``--difficulties`` value (default 0.5; ``--difficulty D``
+is the one-value form). ``--cases-sets``: out-of-distribution columns, each a shipped set by
+name (``tpcap``: the 20 TPCAP cases, ``liom``: the 115 LIOM cases, ``lot``; found by
+:func:`planners.cases.benchmark_dir`) or a folder of TPCAP-format case files; every policy
+drives each case once, from the case's start (not the env families ``tpcap`` / ``liom``,
+which draw a case per seed), case k with seed S + k.
 
-Writes to DIR: ``report.md`` (the success table: policies x families, with the planner's rate
-on the same episodes; then the full evaluation table), ``success.png`` (the chart),
+``--bc`` / ``--dagger``: a model path or a shipped name (default: the shipped ``bc`` and
+``dagger``). ``--rl``, ``--rl-ft`` (RL fine-tuned) and ``--generalist``: a ``train_rl`` output
+folder, a model file or a shipped name; a shipped name this installation does not have leaves
+the row out, said so (a path that does not exist is an error). ``--ppo``, ``--ppo-bc`` (PPO
+fine-tuned from BC) and ``--sac-her``: a ``train_rl`` output folder (its ``model.zip`` and
+``run.json``, whose step budget labels the row) or a model file; rows without a model are
+left out and said so. ``--rl-curve RUN_DIR``: the success-vs-steps curve of a ``train_rl``
+run (drawn from ``RUN_DIR/eval.csv``, columns ``timesteps`` and ``success_rate``; else its
+``success_vs_steps.png``) goes into the report as ``success_vs_steps.png``.
+
+Writes to DIR: ``report.md`` (the generalisation table: policies x (family, difficulty) and
+the case sets, success % with its 95 % Wilson interval and the collision / time-out %, the
+planner first; then the full evaluation tables), ``success.png`` (the chart),
 ``results.csv`` / ``episodes.csv`` / ``rates.png`` / ``trajectories_<family>.png``
-(``experiments.evaluate``'s outputs) and ``report.json`` (the command, seeds, budgets, rows).
+(``experiments.evaluate``'s outputs; with several difficulties the CSVs get a ``difficulty``
+column and the pictures ``trajectories_<family>_d<D>.png``), ``success_vs_steps.png`` (with
+``--rl-curve``) and ``report.json`` (the command, seeds, difficulties, case sets, budgets,
+rows). Bad input stops the report with one line naming it, before any episode runs.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import math
 import shlex
+import shutil
 import sys
 import time
 from collections.abc import Sequence
@@ -38,14 +59,29 @@ from typing import Any
 from tunnelpark_gym.learning.data import DATA_SEED_BASE
 from tunnelpark_gym.learning.evaluation import (
     EVAL_FAMILIES,
+    SUMMARY_FIELDS,
+    CaseSet,
+    case_sets,
     evaluate,
     markdown_table,
     summary_rows,
+    write_csv,
     write_outputs,
+    write_trajectories,
 )
 from tunnelpark_gym.learning.policy import load_policy
 
-__all__ = ["RowSpec", "resolve_rows", "check_held_out", "success_table", "plot_success", "main"]
+__all__ = [
+    "RowSpec",
+    "resolve_rows",
+    "check_held_out",
+    "success_table",
+    "generalisation_table",
+    "wilson_interval",
+    "plot_success",
+    "plot_rl_curve",
+    "main",
+]
 
 DEFAULT_FAMILIES = ("perpendicular", "parallel", "angled", "cluttered")
 
@@ -117,10 +153,49 @@ def _rl(label: str, spec: str) -> RowSpec:
     else:
         raise ValueError(f"--{label}: no such train_rl folder or model {spec!r}")
     budget = meta.get("timesteps")
-    name = {"ppo": "PPO", "ppo-bc": "PPO from BC", "sac-her": "SAC+HER"}[label]
+    name = _RL_NAMES[label]
     if budget is not None:
         name += f" ({_steps(int(budget))} steps)"
     return RowSpec(name, str(model), meta)
+
+
+_RL_NAMES = {
+    "ppo": "PPO",
+    "ppo-bc": "PPO from BC",
+    "sac-her": "SAC+HER",
+    "rl": "RL",
+    "rl-ft": "RL fine-tuned",
+    "generalist": "generalist",
+}
+
+
+class _LeftOut(Exception):
+    """A row whose model this installation does not have (the message says why)."""
+
+
+def _is_name(spec: str) -> bool:
+    """A bare word (a shipped name), not a path."""
+    return "/" not in spec and "\\" not in spec and "." not in spec
+
+
+def _rl_or_shipped(label: str, spec: str) -> RowSpec:
+    """An ``--rl`` / ``--rl-ft`` / ``--generalist`` row: a ``train_rl`` folder, a model file or
+    a shipped name (:mod:`tunnelpark_gym.policies`); raises :class:`_LeftOut` for a shipped
+    name that is not there and ``ValueError`` for a path that does not exist."""
+    p = Path(spec)
+    if p.exists() or not _is_name(spec):
+        return _rl(label, spec)
+    from tunnelpark_gym.policies import SHIPPED, shipped_path
+
+    if spec not in SHIPPED:
+        raise _LeftOut(
+            f"no shipped policy {spec!r} in this installation (shipped: {list(SHIPPED)})"
+        )
+    try:
+        path = shipped_path(spec)
+    except FileNotFoundError as exc:
+        raise _LeftOut(str(exc)) from None
+    return _rl(label, str(path))
 
 
 def _steps(n: int) -> str:
@@ -138,6 +213,15 @@ def resolve_rows(args: argparse.Namespace) -> tuple[list[RowSpec], list[str]]:
                 rows.append(_learned(label, spec))
             except FileNotFoundError as exc:
                 notes.append(f"{label}: left out ({exc})")
+    for label, attr in (("rl", "rl"), ("rl-ft", "rl_ft"), ("generalist", "generalist")):
+        spec = getattr(args, attr, None)
+        if spec:
+            try:
+                rows.append(_rl_or_shipped(label, spec))
+            except _LeftOut as exc:
+                notes.append(f"{label}: left out ({exc})")
+        else:
+            notes.append(f"{label}: no model given (--{label} RUN|MODEL|NAME), row left out")
     for label, attr in (("ppo", "ppo"), ("ppo-bc", "ppo_bc"), ("sac-her", "sac_her")):
         spec = getattr(args, attr)
         if spec:
@@ -146,6 +230,11 @@ def resolve_rows(args: argparse.Namespace) -> tuple[list[RowSpec], list[str]]:
             notes.append(f"{label}: no model given (--{label} RUN), row left out")
     if not args.no_random:
         rows.append(RowSpec("random", "random"))
+    seen: dict[str, int] = {}
+    for r in rows:  # labels name the rows of every table: one each
+        seen[r.label] = seen.get(r.label, 0) + 1
+        if seen[r.label] > 1:
+            r.label += f" #{seen[r.label]}"
     return rows, notes
 
 
@@ -194,8 +283,55 @@ def success_table(rows: Sequence[dict[str, Any]], labels: Sequence[str], familie
     return "\n".join(lines)
 
 
-def plot_success(path: Path, rows: Sequence[dict[str, Any]], labels, families, n: int) -> None:
-    """Grouped bars: success rate per family, one bar per policy, with 95 % Wilson intervals."""
+def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """The Wilson score interval of a success rate of ``successes`` out of ``n`` (95 % with
+    ``z = 1.96``), as fractions in [0, 1]; (0, 0) for ``n = 0``."""
+    if not 0 <= successes <= n:
+        raise ValueError(f"successes must be in [0, n], got {successes} of {n}")
+    return _wilson(successes / n, n, z) if n > 0 else (0.0, 0.0)
+
+
+#: a column of the generalisation table: (family or case-set label, difficulty or None)
+Column = tuple[str, float | None]
+
+
+def column_header(col: Column) -> str:
+    fam, d = col
+    return f"{fam} (cases)" if d is None else f"{fam} d={d:g}"
+
+
+def generalisation_table(
+    rows: Sequence[dict[str, Any]], labels: Sequence[str], columns: Sequence[Column]
+) -> str:
+    """Markdown: per policy (rows, in ``labels`` order: the planner first) and column (a
+    family at a difficulty, or a case set: ``difficulty`` None) the success rate in % with
+    its 95 % Wilson interval, then the collision / time-out rates in %."""
+    by = {(r["policy"], r["family"], r.get("difficulty")): r for r in rows}
+    head = "| policy | " + " | ".join(column_header(c) for c in columns) + " |"
+    rule = "|---|" + "|".join("---:" for _ in columns) + "|"
+    lines = [head, rule]
+    for lab in labels:
+        cells = []
+        for fam, d in columns:
+            r = by.get((lab, fam, d))
+            if r is None:
+                cells.append("-")
+                continue
+            n = int(r["episodes"])
+            lo, hi = wilson_interval(round(r["success_rate"] * n), n)
+            cells.append(
+                f"**{100 * r['success_rate']:.1f}** [{100 * lo:.1f}, {100 * hi:.1f}] "
+                f"({100 * r['collision_rate']:.0f} / {100 * r['timeout_rate']:.0f})"
+            )
+        lines.append(f"| {lab} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def plot_success(
+    path: Path, rows: Sequence[dict[str, Any]], labels, families, n: int, title: str | None = None
+) -> None:
+    """Grouped bars: success rate per family, one bar per policy, with 95 % Wilson intervals
+    (``title``: default, "Success on ``n`` held-out seeded episodes per family")."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -222,9 +358,63 @@ def plot_success(path: Path, rows: Sequence[dict[str, Any]], labels, families, n
     ax.set_ylim(0, 105)
     ax.grid(axis="y", alpha=0.3)
     ax.legend(fontsize=7, ncol=2, loc="upper right", bbox_to_anchor=(1.0, -0.08))
-    ax.set_title(f"Success on {n} held-out seeded episodes per family (95 % Wilson intervals)")
+    if title is None:
+        title = f"Success on {n} held-out seeded episodes per family"
+    ax.set_title(f"{title} (95 % Wilson intervals)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
+
+
+def _read_curve(path: Path) -> list[tuple[float, float]]:
+    """(timesteps, success_rate) rows of a ``train_rl`` ``eval.csv``; errors name the file."""
+    try:
+        with open(path, newline="") as fh:
+            reader = csv.DictReader(fh)
+            fields = reader.fieldnames or []
+            missing = [c for c in ("timesteps", "success_rate") if c not in fields]
+            if missing:
+                raise ValueError(f"{path}: no column {missing[0]!r} (columns: {fields})")
+            pts = [(float(r["timesteps"]), float(r["success_rate"])) for r in reader]
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path} cannot be read: {exc}") from None
+    except (TypeError, ValueError) as exc:
+        if str(exc).startswith(str(path)):
+            raise
+        raise ValueError(f"{path}: a value is not a number ({exc})") from None
+    if not pts:
+        raise ValueError(f"{path} holds no evaluation rows")
+    return pts
+
+
+def _curve_source(run: Path) -> Path:
+    """What ``--rl-curve RUN_DIR`` draws from (``eval.csv``, checked now) or copies."""
+    if not run.is_dir():
+        raise ValueError(f"--rl-curve: no such train_rl folder {str(run)!r}")
+    if (run / "eval.csv").is_file():
+        _read_curve(run / "eval.csv")
+        return run / "eval.csv"
+    if (run / "success_vs_steps.png").is_file():
+        return run / "success_vs_steps.png"
+    raise ValueError(f"--rl-curve: {str(run)!r} has neither eval.csv nor success_vs_steps.png")
+
+
+def plot_rl_curve(csv_path: Path, path: Path, title: str) -> None:
+    """Success rate (%) against environment steps from a ``train_rl`` ``eval.csv``."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    pts = _read_curve(csv_path)
+    fig = Figure(figsize=(6.5, 3.8))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(111)
+    ax.plot([x for x, _ in pts], [100 * y for _, y in pts], "o-")
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("success rate (%)")
+    ax.set_ylim(-2, 102)
+    ax.grid(alpha=0.3)
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
 
 
 def _wilson(p: float, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -249,7 +439,7 @@ def write_figures(row: RowSpec, summary, args: argparse.Namespace, command: str)
     model = shipped_path(row.spec) if row.spec in SHIPPED else Path(row.spec)
     side = model.with_suffix(".json")
     meta = _model_meta(model)
-    by = {(s["policy"], s["family"]): s for s in summary}
+    by = {(s["policy"], s["family"]): s for s in summary if s.get("difficulty") is not None}
     figures = dict(meta.get("figures", {}))
     for f in args.families:
         s = by[(row.label, f)]
@@ -277,20 +467,50 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument("--out", required=True, type=Path, help="output folder (must not exist)")
-    p.add_argument("--episodes", type=int, required=True, help="episodes per family")
+    p.add_argument("--episodes", type=int, required=True, help="episodes per family and difficulty")
     p.add_argument("--seed", type=int, default=0, help="episode i uses seed SEED + i")
     p.add_argument("--families", nargs="+", default=list(DEFAULT_FAMILIES))
-    p.add_argument("--difficulty", type=float, default=0.5)
+    p.add_argument(
+        "--difficulties", nargs="+", type=float, default=None, metavar="D",
+        help="scenario difficulties in [0, 1], each a column per family (None: 0.5)",
+    )  # fmt: skip
+    p.add_argument(
+        "--difficulty", type=float, default=None, help="one difficulty (as --difficulties D)"
+    )
+    p.add_argument(
+        "--cases-sets", nargs="+", default=[], metavar="SET",
+        help="out-of-distribution columns: shipped case sets (tpcap, liom, lot) or folders of "
+        "TPCAP-format case files; each case once, from its start",
+    )  # fmt: skip
     p.add_argument("--bc", default="bc", help="BC model path or shipped name ('' leaves it out)")
     p.add_argument("--dagger", default="dagger", help="DAgger model path or shipped name")
+    p.add_argument(
+        "--rl", default=None, help="RL policy: train_rl folder, model file or shipped name"
+    )
+    p.add_argument(
+        "--rl-ft", default=None, help="fine-tuned RL policy: train_rl folder, model or shipped name"
+    )
+    p.add_argument(
+        "--generalist",
+        default=None,
+        help="generalist policy: train_rl folder, model or shipped name",
+    )
     p.add_argument("--ppo", default=None, help="train_rl output folder (or model) of PPO")
     p.add_argument("--ppo-bc", default=None, help="train_rl folder of PPO fine-tuned from BC")
     p.add_argument("--sac-her", default=None, help="train_rl output folder (or model) of SAC+HER")
+    p.add_argument(
+        "--rl-curve", type=Path, default=None, metavar="RUN_DIR",
+        help="train_rl run whose success-vs-steps curve (eval.csv) goes into the report",
+    )  # fmt: skip
     p.add_argument("--no-random", action="store_true", help="leave the random policy out")
+    p.add_argument(
+        "--max-episode-steps", type=int, default=None, metavar="N",
+        help="step limit of every episode (None: the registration's 600)",
+    )  # fmt: skip
     p.add_argument(
         "--write-figures", action="store_true",
         help="record the BC / DAgger rows' measured success (and the planner's on the same "
-        "episodes) in their model JSON files, with this command",
+        "episodes) in their model JSON files, with this command (one difficulty)",
     )  # fmt: skip
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--overwrite", action="store_true")
@@ -298,10 +518,58 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _difficulties(args: argparse.Namespace) -> list[float]:
+    """The difficulties to evaluate (``--difficulties``, ``--difficulty`` or 0.5), checked."""
+    if args.difficulties is not None and args.difficulty is not None:
+        raise ValueError("give --difficulties or --difficulty, not both")
+    if args.difficulties is not None:
+        diffs = list(args.difficulties)
+    else:
+        diffs = [0.5 if args.difficulty is None else args.difficulty]
+    for d in diffs:
+        if not (math.isfinite(d) and 0.0 <= d <= 1.0):
+            raise ValueError(f"difficulties must be in [0, 1], got {d}")
+    diffs = list(dict.fromkeys(diffs))
+    if args.write_figures and len(diffs) > 1:
+        raise ValueError("--write-figures records one difficulty; give one")
+    return diffs
+
+
+def _chart_group(col: Column) -> str:
+    """The chart's group of a column with one difficulty: the family's own name (as before)."""
+    return col[0] if col[1] is not None else column_header(col)
+
+
+def _finite_row(s: dict[str, Any]) -> dict[str, Any]:
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in s.items()}
+
+
+def _write_by_difficulty(out, blocks, policies, sets, rows) -> None:
+    """The evaluation's outputs for several difficulties: the CSVs with a ``difficulty``
+    column, the tables and rates with the difficulty in the family label, a trajectory
+    picture per family and difficulty."""
+    from tunnelpark_gym.learning.plots import plot_rates
+
+    fields = list(SUMMARY_FIELDS)
+    fields.insert(fields.index("family") + 1, "difficulty")
+    write_csv(out / "results.csv", rows, fields)
+    ep_rows = []
+    for d, res in blocks:
+        ep_rows += [dict(r.as_row(), difficulty=d) for r in res]
+    ep_fields = list(ep_rows[0]) if ep_rows else ["policy"]
+    write_csv(out / "episodes.csv", ep_rows, ep_fields)
+    named = [dict(r, family=column_header((r["family"], r["difficulty"]))) for r in rows]
+    (out / "results.md").write_text(markdown_table(named) + "\n")
+    plot_rates(out / "rates.png", named)
+    for d, res in blocks:
+        if d is None:
+            write_trajectories(out, res, policies, 0.5, sets)
+        else:
+            write_trajectories(out, res, policies, d, (), suffix=f"_d{d:g}")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    import shutil
-
     command = "python -m experiments.report " + shlex.join(
         list(sys.argv[1:] if argv is None else argv)
     )
@@ -310,13 +578,17 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise ValueError(
                 f"--episodes and --workers must be >= 1, got {args.episodes}, {args.workers}"
             )
-        if not 0.0 <= args.difficulty <= 1.0:
-            raise ValueError(f"--difficulty must be in [0, 1], got {args.difficulty}")
+        diffs = _difficulties(args)
+        args.difficulty = diffs[0]  # the recorded figures' difficulty (write_figures)
+        if args.max_episode_steps is not None and args.max_episode_steps < 1:
+            raise ValueError(f"--max-episode-steps must be >= 1, got {args.max_episode_steps}")
         for f in args.families:
             if f not in EVAL_FAMILIES:
                 raise ValueError(f"unknown scenario family {f!r}; choose from {EVAL_FAMILIES}")
         if args.out.exists() and not args.overwrite:
             raise ValueError(f"output folder {str(args.out)!r} exists; pass --overwrite")
+        sets: list[CaseSet] = case_sets(args.cases_sets, taken=args.families)
+        curve = _curve_source(args.rl_curve) if args.rl_curve is not None else None
         seeds = list(range(args.seed, args.seed + args.episodes))
         rows, notes = resolve_rows(args)
         check_held_out(rows, seeds)
@@ -331,21 +603,41 @@ def main(argv: Sequence[str] | None = None) -> int:
         shutil.rmtree(args.out)
     args.out.mkdir(parents=True)
     t0 = time.perf_counter()
-    results = evaluate(
-        policies, args.families, seeds, args.difficulty, args.workers,
-        progress=not args.no_progress,
-    )  # fmt: skip
+    run = dict(progress=not args.no_progress, max_episode_steps=args.max_episode_steps)
+    blocks: list[tuple[float | None, list]] = [
+        (d, evaluate(policies, args.families, seeds, d, args.workers, **run)) for d in diffs
+    ]
+    if sets:
+        blocks.append(
+            (None, evaluate(policies, [], [], diffs[0], args.workers, cases=sets,
+                            case_seed=args.seed, **run))
+        )  # fmt: skip
     seconds = time.perf_counter() - t0
-    summary = summary_rows(results)
+    summary = []
+    for d, res in blocks:
+        for s in summary_rows(res):
+            summary.append(dict(s, difficulty=d))
     labels = [r.label for r in rows]
+    columns = [(f, d) for f in args.families for d in diffs] + [(c.label, None) for c in sets]
 
-    table = success_table(summary, labels, args.families)
+    table = generalisation_table(summary, labels, columns)
+    n_cases = ", ".join(f"{c.label} ({len(c.cases)} cases)" for c in sets)
     text = [
-        f"# TunnelPark: planner vs learned policies ({args.episodes} held-out episodes per family)",
+        f"# TunnelPark: planner vs learned policies ({args.episodes} held-out episodes per "
+        "family and difficulty)",
         "",
         f"Seeds {seeds[0]}..{seeds[-1]} (episode i: seed {args.seed} + i; no training data "
-        f"below {DATA_SEED_BASE}), difficulty {args.difficulty}. Success rate in % (collision "
-        "/ time-out rates in brackets); the planner row is the expert on the same episodes.",
+        f"below {DATA_SEED_BASE}), difficulties {', '.join(f'{d:g}' for d in diffs)}."
+        + (
+            f" Out-of-distribution columns: {n_cases}, each case once from its start (case k: "
+            f"seed {args.seed} + k)."
+            if sets
+            else ""
+        ),
+        "Success rate in % with its 95 % Wilson interval [in brackets], then the collision / "
+        "time-out rates in %; the planner row is the expert on the same episodes.",
+        "",
+        "## Generalisation",
         "",
         table,
         "",
@@ -354,17 +646,49 @@ def main(argv: Sequence[str] | None = None) -> int:
         if r.meta.get("command"):
             text.append(f"- {r.label}: `{r.meta['command']}`")
     text += [f"- {n}" for n in notes]
-    text += ["", "## Full evaluation table", "", markdown_table(summary), ""]
+    if curve is not None:
+        dest = args.out / "success_vs_steps.png"
+        if curve.suffix == ".csv":
+            plot_rl_curve(curve, dest, f"success vs steps: {args.rl_curve.name}")
+        else:
+            shutil.copyfile(curve, dest)
+        text += [
+            "",
+            "## RL: success against training steps",
+            "",
+            f"![success vs steps ({args.rl_curve})](success_vs_steps.png)",
+        ]
+    text += ["", "## Full evaluation table", ""]
+    for d, _ in blocks:
+        part = [s for s in summary if s["difficulty"] == d]
+        if len(blocks) > 1:
+            text += [f"### {'difficulty ' + format(d, 'g') if d is not None else 'case sets'}", ""]
+        text += [markdown_table(part), ""]
     text.append(f"Evaluated in {seconds:.0f} s with {args.workers} workers. Command: `{command}`")
     (args.out / "report.md").write_text("\n".join(text) + "\n")
-    write_outputs(args.out, summary, results, policies, args.difficulty)
-    plot_success(args.out / "success.png", summary, labels, args.families, args.episodes)
+    if len(diffs) == 1:
+        results = [r for _, res in blocks for r in res]
+        write_outputs(args.out, summary, results, policies, diffs[0], sets)
+    else:
+        _write_by_difficulty(args.out, blocks, policies, sets, summary)
+
+    group = _chart_group if len(diffs) == 1 else column_header
+    named = [dict(s, family=group((s["family"], s["difficulty"]))) for s in summary]
+    heads = [group(c) for c in columns]
+    title = f"Success on {args.episodes} held-out seeded episodes per family" + (
+        ", each case once" if sets else ""
+    )
+    plot_success(args.out / "success.png", named, labels, heads, args.episodes, title)
     (args.out / "report.json").write_text(
         json.dumps(
             {
                 "command": command,
                 "seeds": [seeds[0], seeds[-1]],
-                "difficulty": args.difficulty,
+                "difficulty": diffs[0],
+                "difficulties": diffs,
+                "case_sets": [
+                    {"label": c.label, "cases": len(c.cases), "first_seed": args.seed} for c in sets
+                ],
                 "rows": [
                     {
                         "label": r.label,
@@ -375,13 +699,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                     for r in rows
                 ],  # fmt: skip
                 "notes": notes,
-                "summary": [
-                    {
-                        k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-                        for k, v in s.items()
-                    }
-                    for s in summary
-                ],  # fmt: skip
+                "summary": [_finite_row(s) for s in summary],
                 "seconds": seconds,
             },
             indent=2,

@@ -1,33 +1,47 @@
-"""Evaluation: every policy on the same seeded scenarios, the rates and means of each
-(policy, family), the evaluation table and the output files.
+"""Evaluation: every policy on the same seeded scenarios and on the same case files, the rates
+and means of each (policy, family), the evaluation table and the output files.
 
 :func:`evaluate` runs the episodes on the task runner (:mod:`tunnelpark_gym.learning.workers`,
 local processes or Ray) through the one episode runner
 (:func:`tunnelpark_gym.learning.rollout.run_episode`); :func:`summarise` turns the episodes of
 one (policy, family) into a row; :func:`markdown_table` and :func:`write_outputs` write them
 (the pictures: :mod:`tunnelpark_gym.learning.plots`).
+
+Case files (TPCAP format, :func:`planners.cases.load_case`) are evaluated like a family: a
+:class:`CaseSet` (:func:`case_sets` makes them from folders, files or shipped set names) is a
+family label and its cases; every policy drives each case once, from the case's start (the
+env's ``reset`` option ``"scenario"``: the case in its local frame), case k of a set with
+seed ``case_seed + k``; the episodes' ``scenario`` is the case's file name.
 """
 
 from __future__ import annotations
 
 import csv
 import math
+import os
 import shutil
 import sys
 from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..scenarios import FAMILIES
+from planners.cases import SHIPPED_SETS, benchmark_dir, list_cases
+from planners.datatypes import Scenario
+
+from ..scenarios import FAMILIES, PUBLIC_FAMILIES, load_scenario, public_cases
 from .policy import Policy, load_policy
 from .rollout import OUTCOMES, EpisodeResult, failed_episode, run_episode
 from .workers import TaskError, run_tasks
 
 __all__ = [
     "EVAL_FAMILIES",
+    "CASE_SET_NAMES",
     "SUMMARY_FIELDS",
+    "CaseSet",
+    "case_sets",
     "evaluate",
     "summarise",
     "summary_rows",
@@ -35,6 +49,8 @@ __all__ = [
     "markdown_table",
     "json_ready",
     "write_outputs",
+    "write_csv",
+    "write_trajectories",
     "prepare_out",
     "check_family",
     "make_env",
@@ -43,28 +59,136 @@ __all__ = [
 EVAL_FAMILIES = FAMILIES  # every scenario family of the env
 
 
-def make_env(policy: Policy, family: str, difficulty: float = 0.5, render_mode=None):
-    """The env ``policy`` acts in for ``family`` (its env id and kwargs)."""
+def make_env(
+    policy: Policy,
+    family: str | None,
+    difficulty: float = 0.5,
+    render_mode=None,
+    max_episode_steps: int | None = None,
+):
+    """The env ``policy`` acts in for ``family`` (its env id and kwargs; ``family`` None: the
+    env's default, for episodes whose scenario is given at reset). ``max_episode_steps``: the
+    step limit (None: the registration's, 600)."""
     import gymnasium as gym
 
     import tunnelpark_gym  # noqa: F401  (registers the ids)
 
     kwargs = dict(policy.env_kwargs)
-    kwargs.update(family=family, difficulty=difficulty)
+    kwargs["difficulty"] = difficulty
+    if family is not None:
+        kwargs["family"] = family
     if render_mode is not None:
         kwargs["render_mode"] = render_mode
+    if max_episode_steps is not None:
+        kwargs["max_episode_steps"] = int(max_episode_steps)
     return gym.make(policy.env_id, **kwargs)
+
+
+# ------------------------------------------------------------------------------ case files
+#: shipped case sets that :func:`case_sets` takes by name ("liom" is the folder "liom115")
+CASE_SET_NAMES = tuple(dict.fromkeys(PUBLIC_FAMILIES + SHIPPED_SETS))
+
+
+@dataclass(frozen=True)
+class CaseSet:
+    """Case files evaluated like a family: ``label`` (the family column) and ``cases`` (case
+    file paths, or :class:`~planners.datatypes.Scenario` objects used as they are)."""
+
+    label: str
+    cases: tuple[str | Scenario, ...]
+
+    def __post_init__(self) -> None:
+        if not self.label or not isinstance(self.label, str):
+            raise ValueError(f"a case set needs a label, got {self.label!r}")
+        if not self.cases:
+            raise ValueError(f"case set {self.label!r} holds no cases")
+
+    def names(self) -> list[str]:
+        """The scenario column of each case: the file's name (the path as given where two
+        files of the set share a name; a Scenario's own name)."""
+        base = [Path(c).name if isinstance(c, str) else c.name for c in self.cases]
+        twice = {n for n in base if base.count(n) > 1}
+        return [
+            (str(c) if isinstance(c, str) else f"{n}#{k}") if n in twice else n
+            for k, (n, c) in enumerate(zip(base, self.cases, strict=True))
+        ]
+
+
+def _check_case(path: str) -> None:
+    """Parse the case file now (cached for the episodes); errors name the file."""
+    try:
+        load_scenario(path)
+    except OSError as exc:
+        raise ValueError(f"case file {path!r} cannot be read: {exc.strerror or exc}") from None
+
+
+def case_sets(
+    specs: Sequence[str | os.PathLike | Scenario], taken: Sequence[str] = ()
+) -> list[CaseSet]:
+    """Case sets from ``specs``: a folder is a set of every ``*.csv`` in it (natural order),
+    labelled by the folder's name; files (and Scenario objects) given one by one form the set
+    ``"cases"``; a word of :data:`CASE_SET_NAMES` that is not a path is a shipped set
+    (``"tpcap"``, ``"liom"``, ``"liom115"``, ``"lot"``), labelled by that word. A label that is
+    in ``taken`` (the families of the same evaluation) or repeats gets ``-cases`` / ``-2``.
+
+    Every file is read here: a missing path, an empty folder or an unreadable case file raise
+    ``ValueError`` naming it (the messages of :func:`planners.cases.load_case`)."""
+    groups: list[tuple[str, list]] = []
+    loose: list = []
+    for spec in specs:
+        if isinstance(spec, Scenario):
+            if not loose:
+                groups.append(("cases", loose))
+            loose.append(spec)
+            continue
+        text = os.fspath(spec)
+        p = Path(text)
+        if p.is_dir():
+            files = [str(f) for f in list_cases(p)]
+            groups.append((p.resolve().name, files))
+        elif not p.exists() and text in CASE_SET_NAMES:
+            found = (
+                public_cases(text) if text in PUBLIC_FAMILIES else list_cases(benchmark_dir(text))
+            )
+            groups.append((text, [str(f) for f in found]))
+        else:
+            if not loose:
+                groups.append(("cases", loose))
+            loose.append(text)
+    used = set(taken)
+    out = []
+    for label, items in groups:
+        for c in items:
+            if isinstance(c, str):
+                _check_case(c)
+        base = label if label not in used else f"{label}-cases"
+        lab, n = base, 2
+        while lab in used:
+            lab, n = f"{base}-{n}", n + 1
+        used.add(lab)
+        out.append(CaseSet(lab, tuple(items)))
+    return out
+
+
+def _as_case_sets(cases, families: Sequence[str]) -> list[CaseSet]:
+    sets = [c for c in cases if isinstance(c, CaseSet)]
+    rest = [c for c in cases if not isinstance(c, CaseSet)]
+    taken = list(families) + [c.label for c in sets]
+    if len(set(taken)) != len(taken):
+        raise ValueError(f"family and case set labels must differ, got {taken}")
+    return sets + (case_sets(rest, taken) if rest else [])
 
 
 # ------------------------------------------------------------------------------ running
 class _State:
     """A worker's policies and envs, made on first use."""
 
-    def __init__(self, policies, difficulty: float):
+    def __init__(self, policies, difficulty: float, max_episode_steps: int | None = None):
         self.specs = list(policies)
         self.difficulty = difficulty
+        self.max_episode_steps = max_episode_steps
         self.policies: dict[int, Policy] = {}
-        self.envs: dict[tuple[int, str], Any] = {}
+        self.envs: dict[tuple[int, str | None], Any] = {}
 
     def policy(self, i: int) -> Policy:
         if i not in self.policies:
@@ -72,21 +196,34 @@ class _State:
             self.policies[i] = load_policy(spec) if isinstance(spec, str) else spec
         return self.policies[i]
 
-    def env(self, i: int, family: str):
+    def env(self, i: int, family: str | None):
+        """Policy ``i``'s env of ``family`` (None: the env that case episodes reset into)."""
         key = (i, family)
         if key not in self.envs:
-            self.envs[key] = make_env(self.policy(i), family, self.difficulty)
+            self.envs[key] = make_env(
+                self.policy(i), family, self.difficulty, max_episode_steps=self.max_episode_steps
+            )
         return self.envs[key]
 
 
-def _init(policies, difficulty):
-    return _State(policies, difficulty)
+def _init(policies, difficulty, max_episode_steps=None):
+    return _State(policies, difficulty, max_episode_steps)
 
 
 def _episode(state: _State, payload) -> EpisodeResult:
-    i, family, seed, keep = payload
+    """``(policy index, family label, seed, keep states, case, name)``: ``case`` None draws a
+    scenario of the family; else the case (path or Scenario) is the episode's scenario, from
+    its start, and ``name`` its scenario column."""
+    i, family, seed, keep, case, name = payload
     pol = state.policy(i)
-    return run_episode(state.env(i, family), pol, seed, family=family, keep_states=keep)
+    if case is None:
+        return run_episode(state.env(i, family), pol, seed, family=family, keep_states=keep)
+    res = run_episode(
+        state.env(i, None), pol, seed, family=family, options={"scenario": case},
+        keep_states=keep,
+    )  # fmt: skip
+    res.scenario = name
+    return res
 
 
 def evaluate(
@@ -98,38 +235,60 @@ def evaluate(
     ray: str | None = None,
     keep_states: int = 4,
     progress: bool = False,
+    cases: Sequence[CaseSet | str | os.PathLike | Scenario] = (),
+    case_seed: int | None = None,
+    max_episode_steps: int | None = None,
 ) -> list[EpisodeResult]:
-    """Every policy on every family and seed; results in (policy, family, seed) order.
+    """Every policy on every family and seed, then on every case; results in (policy,
+    family, seed) order, each policy's case sets after its families.
 
     ``policies``: specs for :func:`tunnelpark_gym.learning.policy.load_policy` (or :class:`Policy`
     objects; with ``workers > 1`` these reach the workers by fork, with Ray by pickling).
-    ``keep_states``: the first that many seeds of each (policy, family) keep their states (for
-    the trajectory pictures). An episode that raised or whose worker died is an ``error``.
+    ``cases``: :class:`CaseSet` objects, or folders / files / shipped set names / Scenario
+    objects for :func:`case_sets`; each case once per policy, from its start, case k of a set
+    with seed ``case_seed + k`` (default: the first of ``seeds``, else 0).
+    ``keep_states``: the first that many seeds of each (policy, family) (cases of each case
+    set) keep their states (for the trajectory pictures). ``max_episode_steps``: the step
+    limit of every episode (None: the registration's, 600). An episode that raised or whose
+    worker died is an ``error``.
     """
     for fam in families:
         check_family(fam)
+    if max_episode_steps is not None and (
+        isinstance(max_episode_steps, bool) or int(max_episode_steps) != max_episode_steps
+        or max_episode_steps < 1
+    ):  # fmt: skip
+        raise ValueError(f"max_episode_steps must be an integer >= 1, got {max_episode_steps!r}")
+    sets = _as_case_sets(cases, families)
     seeds = [int(s) for s in seeds]
-    payloads = [
-        (i, fam, s, k < keep_states)
-        for i in range(len(policies))
-        for fam in families
-        for k, s in enumerate(seeds)
-    ]
+    if case_seed is None:
+        case_seed = seeds[0] if seeds else 0
+    payloads = []
+    for i in range(len(policies)):
+        for fam in families:
+            payloads += [(i, fam, s, k < keep_states, None, "") for k, s in enumerate(seeds)]
+        for cs in sets:
+            payloads += [
+                (i, cs.label, int(case_seed) + k, k < keep_states, case, name)
+                for k, (case, name) in enumerate(zip(cs.cases, cs.names(), strict=True))
+            ]
     names = [p if isinstance(p, str) else p.name for p in policies]
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
         bar = tqdm(total=len(payloads), desc="episodes", unit="ep", file=sys.stderr)
+    init_args = (list(policies), difficulty, max_episode_steps)
     try:
-        raw = run_tasks(_episode, payloads, _init, (list(policies), difficulty), workers, ray, bar)
+        raw = run_tasks(_episode, payloads, _init, init_args, workers, ray, bar)
     finally:
         if bar is not None:
             bar.close()
     out = []
-    for (i, fam, s, _), res in zip(payloads, raw, strict=True):
+    for (i, fam, s, _, _, name), res in zip(payloads, raw, strict=True):
         if isinstance(res, TaskError):
             res = failed_episode(names[i], fam, s, res.message)
+            res.scenario = name
         out.append(res)
     return out
 
@@ -305,7 +464,8 @@ def json_ready(row: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def _write_csv(path: Path, rows: Sequence[dict[str, Any]], fields: Sequence[str]) -> None:
+def write_csv(path: Path, rows: Sequence[dict[str, Any]], fields: Sequence[str]) -> None:
+    """``rows`` as CSV with the columns ``fields`` (other keys left out)."""
     with open(path, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(fields), extrasaction="ignore")
         w.writeheader()
@@ -319,17 +479,89 @@ def write_outputs(
     results: Sequence[EpisodeResult],
     policies: Sequence[Policy],
     difficulty: float,
+    cases: Sequence[CaseSet] = (),
 ) -> None:
-    """results.md, results.csv, episodes.csv, rates.png and trajectories_<family>.png."""
+    """results.md, results.csv, episodes.csv, rates.png and trajectories_<family>.png (case
+    sets ``cases`` included: their label is the family)."""
     (out / "results.md").write_text(markdown_table(rows) + "\n")
-    _write_csv(out / "results.csv", rows, SUMMARY_FIELDS)
+    write_csv(out / "results.csv", rows, SUMMARY_FIELDS)
     ep_rows = [r.as_row() for r in results]
-    _write_csv(out / "episodes.csv", ep_rows, list(ep_rows[0]) if ep_rows else ["policy"])
-    from .plots import plot_rates, plot_trajectories
+    write_csv(out / "episodes.csv", ep_rows, list(ep_rows[0]) if ep_rows else ["policy"])
+    from .plots import plot_rates
 
     plot_rates(out / "rates.png", rows)
+    write_trajectories(out, results, policies, difficulty, cases)
+
+
+def write_trajectories(
+    out: Path,
+    results: Sequence[EpisodeResult],
+    policies: Sequence[Policy],
+    difficulty: float,
+    cases: Sequence[CaseSet] = (),
+    suffix: str = "",
+) -> list[Path]:
+    """``trajectories_<family><suffix>.png`` for each family of ``results`` (each case set of
+    ``cases`` too: its first cases); labels that are neither are skipped. Returns the paths."""
+    from .plots import plot_trajectories
+
+    by_label = {c.label: c for c in cases}
+    written = []
     for fam in dict.fromkeys(r.family for r in results):
-        plot_trajectories(out / f"trajectories_{fam}.png", fam, results, policies, difficulty)
+        path = out / f"trajectories_{_safe(fam)}{suffix}.png"
+        if fam in by_label:
+            _plot_case_trajectories(path, by_label[fam], results, policies)
+        elif fam in EVAL_FAMILIES:
+            plot_trajectories(path, fam, results, policies, difficulty)
+        else:
+            continue
+        if path.is_file():
+            written.append(path)
+    return written
+
+
+def _safe(label: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in label)
+
+
+def _plot_case_trajectories(
+    path: Path, case_set: CaseSet, results: Sequence[EpisodeResult], policies: Sequence[Policy]
+) -> None:
+    """Each policy's path of P on the first cases of ``case_set`` (as
+    :func:`~tunnelpark_gym.learning.plots.plot_trajectories` for a family)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from tunnelpark_gym.rendering import draw_scene
+
+    eps = [r for r in results if r.family == case_set.label and r.states is not None]
+    case_of = dict(zip(case_set.names(), case_set.cases, strict=True))
+    shown = [n for n in dict.fromkeys(r.scenario for r in eps) if n in case_of]
+    if not shown:
+        return
+    cols = min(len(shown), 2)
+    nrows = math.ceil(len(shown) / cols)
+    env = make_env(policies[0], None)
+    fig = Figure(figsize=(6.0 * cols, 6.9 * nrows))
+    FigureCanvasAgg(fig)
+    colours = ["#c0392b", "#1f5fbf", "#2e8b57", "#8e44ad", "#e0a020", "#17becf", "#7f7f7f"]
+    names = list(dict.fromkeys(r.policy for r in eps))
+    for k, name in enumerate(shown):
+        ax = fig.add_subplot(nrows, cols, k + 1)
+        env.reset(seed=0, options={"scenario": case_of[name]})
+        draw_scene(ax, env.unwrapped.scenario, env.unwrapped.vehicle)
+        for r in eps:
+            if r.scenario != name:
+                continue
+            c = colours[names.index(r.policy) % len(colours)]
+            st = r.states
+            ax.plot(st[:, 0], st[:, 1], color=c, lw=1.3, label=f"{r.policy} ({r.outcome})")
+            ax.plot(st[-1, 0], st[-1, 1], marker="x" if r.outcome != "success" else "o", color=c)
+        ax.set_title(f"{case_set.label}: {name}", fontsize=9)
+        ax.legend(loc="best", fontsize=7)
+    env.close()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
 
 
 def prepare_out(out: Path | None, overwrite: bool) -> None:
