@@ -16,7 +16,7 @@ $(BIN)/python:
 # torch first: the pinned CPU wheel satisfies SB3's `torch>=2.8` so nothing pulls a CUDA build.
 $(STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/pip install -q torch==2.13.0
-	$(BIN)/pip install -q -e '.[dev,ray,fast]'
+	$(BIN)/pip install -q -e '.[dev,ray,fast,tb]'
 	touch $(STAMP)
 
 install: $(STAMP)

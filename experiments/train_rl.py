@@ -20,7 +20,14 @@ import sys
 from pathlib import Path
 
 from tunnelpark_gym.learning.config import add_config_argument, parse_args, write_settings
-from tunnelpark_gym.learning.rl import VEC_KINDS, FamilyMix, RLConfig, make_vec_env, train
+from tunnelpark_gym.learning.rl import (
+    TRAINERS,
+    VEC_KINDS,
+    FamilyMix,
+    RLConfig,
+    make_vec_env,
+    train,
+)
 
 __all__ = ["FamilyMix", "make_vec_env", "train", "build_parser", "main"]
 
@@ -57,6 +64,42 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--n-steps", type=int, default=512, help="PPO: steps per env per update")
     p.add_argument("--learning-starts", type=int, default=5_000, help="SAC: random steps first")
     p.add_argument("--threads", type=int, default=1, help="torch threads (0: torch's default)")
+    lean = p.add_argument_group("PPO's lean loop (--trainer lean; tunnelpark_gym.learning.ppo)")
+    lean.add_argument(
+        "--trainer", choices=TRAINERS, default=None,
+        help="PPO: lean = the batched loop of tunnelpark_gym.learning.ppo (default with --vec "
+        "native); sb3 = PPO.learn (default otherwise)",
+    )  # fmt: skip
+    lean.add_argument("--gamma", type=float, default=0.99, help="discount")
+    lean.add_argument("--epochs", type=int, default=4, help="passes over each rollout")
+    lean.add_argument("--minibatch", type=int, default=4096, help="states per gradient step")
+    lean.add_argument("--ent-coef", type=float, default=0.0, help="entropy bonus")
+    lean.add_argument(
+        "--shaping", type=float, default=1.0,
+        help="weight of the progress shaping Phi(s') - Phi(s) (0: the env's reward only)",
+    )  # fmt: skip
+    lean.add_argument(
+        "--difficulty-start", type=float, default=None,
+        help="difficulty curriculum: start here, step up 0.1 at each validation whose success "
+        "reaches --curriculum-threshold, up to --difficulty",
+    )  # fmt: skip
+    lean.add_argument("--curriculum-threshold", type=float, default=0.6)
+    lean.add_argument(
+        "--start-share", type=float, default=0.0,
+        help="reverse curriculum: share of episodes started near the goal (fades out at the end)",
+    )  # fmt: skip
+    lean.add_argument(
+        "--anchor", type=float, default=0.0,
+        help="weight of KL(initial policy || policy): keeps a fine-tuned --init policy close",
+    )  # fmt: skip
+    lean.add_argument(
+        "--value-warmup", type=int, default=0,
+        help="first updates fit the value net only (on the initial policy's own returns)",
+    )  # fmt: skip
+    lean.add_argument("--net-arch", type=int, nargs="+", default=[256, 256])
+    lean.add_argument("--activation", choices=("tanh", "relu"), default="tanh")
+    lean.add_argument("--log-std-init", type=float, default=-0.5)
+    lean.add_argument("--goal-zoom", type=float, default=0.5, help="m; 0: off (GoalZoom)")
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--no-progress", action="store_true")
     add_config_argument(p)

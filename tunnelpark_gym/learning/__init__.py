@@ -16,7 +16,8 @@ module             job
 ``demos``        expert demonstrations written as Minari datasets
 ``labeller``     DAgger's labellers
 ``dagger``       DAgger
-``rl``           the RL baselines
+``rl``           the RL baselines (SB3 PPO / SAC / SAC + HER; ``train_rl``'s work)
+``ppo``          the lean PPO loop on the batched env: shaping, curricula, fine-tuning
 ``config``       CLI options and TOML run settings
 =================  =========================================================================
 
@@ -152,6 +153,13 @@ _WHERE: dict[str, str] = {
     "make_vec_env": "rl",
     "train": "rl",
     "plot_success_curve": "rl",
+    # ppo: the lean PPO loop on the batched env
+    "LeanPPOConfig": "ppo",
+    "Shaping": "ppo",
+    "Curriculum": "ppo",
+    "StartCurriculum": "ppo",
+    "evaluate_batched": "ppo",
+    "train_lean_ppo": "ppo",
     # config: CLI options and TOML run settings
     "add_config_argument": "config",
     "parse_args": "config",

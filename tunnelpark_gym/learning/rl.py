@@ -38,11 +38,21 @@ from tunnelpark_gym import MAX_EPISODE_STEPS
 from .data import data_seeds
 from .model import load_ppo
 
-__all__ = ["VEC_KINDS", "RLConfig", "FamilyMix", "make_vec_env", "train", "plot_success_curve"]
+__all__ = [
+    "VEC_KINDS",
+    "TRAINERS",
+    "RLConfig",
+    "FamilyMix",
+    "make_vec_env",
+    "train",
+    "plot_success_curve",
+]
 
 ENV_FLAT = "tunnelpark_gym:TunnelPark-v0"
 #: how the training envs are batched (RLConfig.vec)
 VEC_KINDS = ("native", "dummy", "subproc")
+#: PPO's training loops (RLConfig.trainer): this package's lean loop or SB3's ``learn``
+TRAINERS = ("lean", "sb3")
 ENV_GOAL = "tunnelpark_gym:TunnelParkGoal-v0"
 
 
@@ -76,6 +86,26 @@ class RLConfig:
     learning_starts: int = 5_000
     threads: int = 1
     no_progress: bool = False
+    trainer: str | None = None
+    gamma: float = 0.99
+    epochs: int = 4
+    minibatch: int = 4096
+    ent_coef: float = 0.0
+    shaping: float = 1.0
+    difficulty_start: float | None = None
+    curriculum_threshold: float = 0.6
+    start_share: float = 0.0
+    anchor: float = 0.0
+    value_warmup: int = 0
+    net_arch: tuple[int, ...] = (256, 256)
+    activation: str = "tanh"
+    log_std_init: float = -0.5
+    goal_zoom: float = 0.5
+
+    @property
+    def lean(self) -> bool:
+        """Whether this run uses :mod:`tunnelpark_gym.learning.ppo`'s loop (PPO only)."""
+        return self.algo == "ppo" and self.trainer == "lean"
 
     def __post_init__(self) -> None:
         from tunnelpark_gym.scenarios import FAMILIES
@@ -83,6 +113,22 @@ class RLConfig:
         own = "RLConfig"
         check_choice(own, "algo", self.algo, ("ppo", "sac"))
         check_choice(own, "vec", self.vec, VEC_KINDS)
+        if self.trainer is None:  # the lean loop steps the batched env only
+            object.__setattr__(self, "trainer", "lean" if self.vec == "native" else "sb3")
+        check_choice(own, "trainer", self.trainer, TRAINERS)
+        if self.lean and self.vec != "native":
+            raise ValueError("--trainer lean needs --vec native (use --trainer sb3 otherwise)")
+        check_number(own, "gamma", self.gamma, 0.0, 1.0, lo_open=True)
+        check_int(own, "epochs", self.epochs, lo=1)
+        check_int(own, "minibatch", self.minibatch, lo=1)
+        check_int(own, "value_warmup", self.value_warmup, lo=0)
+        for name in ("ent_coef", "shaping", "anchor"):
+            check_number(own, name, getattr(self, name), lo=0.0)
+        check_number(own, "curriculum_threshold", self.curriculum_threshold, 0.0, 1.0)
+        check_number(own, "start_share", self.start_share, 0.0, 1.0)
+        if self.difficulty_start is not None:
+            check_number(own, "difficulty_start", self.difficulty_start, 0.0, 1.0)
+        object.__setattr__(self, "net_arch", tuple(self.net_arch))
         if self.her and self.algo != "sac":
             raise ValueError("--her needs --algo sac")
         if self.init and self.algo != "ppo":
@@ -271,6 +317,8 @@ def train(args: RLConfig, command: str) -> dict[str, Any]:
     out.mkdir(parents=True)
     if args.threads:
         torch.set_num_threads(args.threads)
+    if args.lean:
+        return _train_lean(args, command, out)
     env_id = ENV_GOAL if args.her else ENV_FLAT
     fams = tuple(args.family)
     limit = args.max_episode_steps
@@ -280,9 +328,9 @@ def train(args: RLConfig, command: str) -> dict[str, Any]:
     if args.algo == "ppo":
         kwargs: dict[str, Any] = {
             "n_steps": args.n_steps,
-            "batch_size": 256,
-            "n_epochs": 10,
-            "gamma": 0.99,
+            "batch_size": min(args.minibatch, args.n_envs * args.n_steps),
+            "n_epochs": args.epochs,
+            "gamma": args.gamma,
             "gae_lambda": 0.95,
             "learning_rate": args.lr,
             "ent_coef": 0.0,
@@ -361,3 +409,48 @@ def train(args: RLConfig, command: str) -> dict[str, Any]:
     venv.close()
     eval_env.close()
     return summary
+
+
+def _train_lean(args: RLConfig, command: str, out: Path) -> dict[str, Any]:
+    """PPO with :func:`tunnelpark_gym.learning.ppo.train_lean_ppo` (``--trainer lean``)."""
+    from .model import PolicySpec, make_ppo
+    from .ppo import Curriculum, LeanPPOConfig, Shaping, StartCurriculum, train_lean_ppo
+
+    probe = gym.make(ENV_FLAT)
+    if args.init:
+        model = load_ppo(args.init)
+        if model.observation_space.shape != probe.observation_space.shape:
+            raise ValueError(
+                f"--init {args.init!r} has observations {model.observation_space.shape},"
+                f" the env {probe.observation_space.shape}"
+            )
+    else:
+        spec = PolicySpec(args.net_arch, args.activation, args.log_std_init, args.goal_zoom)
+        model = make_ppo(probe.observation_space, probe.action_space, spec, args.seed)
+    probe.close()
+    per_update = args.n_envs * args.n_steps
+    cfg = LeanPPOConfig(
+        total_steps=args.timesteps,
+        n_envs=args.n_envs,
+        n_steps=args.n_steps,
+        epochs=args.epochs,
+        minibatch=args.minibatch,
+        lr=args.lr,
+        gamma=args.gamma,
+        ent_coef=args.ent_coef,
+        anchor_coef=args.anchor,
+        value_warmup=args.value_warmup,
+        eval_every=max(1, args.eval_freq // per_update),
+        eval_episodes=args.eval_episodes,
+        threads=args.threads,
+        shaping=Shaping(scale=args.shaping),
+        curriculum=Curriculum(start=args.difficulty_start, threshold=args.curriculum_threshold),
+        starts=StartCurriculum(fraction=args.start_share),
+    )
+    seeds = data_seeds(args.seed, 980, args.eval_episodes)
+    extra = {"init": args.init, "n_envs": args.n_envs, "her": False}
+    return train_lean_ppo(
+        model, cfg, tuple(args.family), args.difficulty, out, args.seed, seeds,
+        max_episode_steps=args.max_episode_steps, command=command,
+        progress=not args.no_progress, extra=extra,
+    )  # fmt: skip

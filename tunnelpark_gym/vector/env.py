@@ -367,6 +367,37 @@ class TunnelParkVectorEnv(gym.vector.VectorEnv):
         self._pos = saved["pos"]
         self._checked = None
 
+    def restart(self, indices, states) -> tuple[np.ndarray, np.ndarray]:
+        """Begin a new episode for sub-envs ``indices`` in their current scenes from ``states``
+        (k x 5: x, y, theta, v, phi; v and phi are clipped to their bounds): a start
+        curriculum's hook (e.g. reverse-curriculum starts near the goal). A start where the
+        car collides is refused: that sub-env keeps its state and episode. Returns the
+        observations of every sub-env and the mask (k,) of accepted starts."""
+        idx = np.asarray(indices, dtype=np.int64).reshape(-1)
+        st = np.asarray(states, dtype=float).reshape(len(idx), 5)
+        if self._scenarios[0] is None:
+            raise gym.error.ResetNeeded("call reset() before restart()")
+        if idx.size and (idx.min() < 0 or idx.max() >= self.num_envs):
+            raise ValueError(f"restart: sub-env indices must lie in [0, {self.num_envs})")
+        if not np.isfinite(st).all():
+            raise ValueError("restart: states must be finite")
+        if not idx.size:
+            return self._observation(), np.zeros(0, dtype=bool)
+        old_state, old_steps = self.state[idx].copy(), self.steps[idx].copy()
+        vmax, pmax = self.vehicle.v_max, self.vehicle.phi_max
+        st[:, 3] = np.clip(st[:, 3], -vmax, vmax)
+        st[:, 4] = np.clip(st[:, 4], -pmax, pmax)
+        self.state[idx] = st
+        self.steps[idx] = 0
+        kernels.step_cars(self, idx, False)
+        bad = self.collision[idx].copy()
+        if bad.any():
+            back = idx[bad]
+            self.state[back] = old_state[bad]
+            self.steps[back] = old_steps[bad]
+            kernels.step_cars(self, back, False)
+        return self._observation(), ~bad
+
     # ------------------------------------------------------------------ scenes drawn ahead
     def _refill(self, i: int) -> None:
         if self._ahead is None or self._pos[i] is None and self._rngs[i] is None:

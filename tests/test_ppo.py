@@ -1,0 +1,207 @@
+"""The lean PPO loop (tunnelpark_gym.learning.ppo) and the batched env's ``restart`` hook."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import tunnelpark_gym  # noqa: F401  (registers the envs)
+from tunnelpark_gym.learning.model import PolicySpec, make_ppo
+from tunnelpark_gym.learning.ppo import (
+    LeanPPOConfig,
+    Shaping,
+    StartCurriculum,
+    _gaussian_kl,
+    _NearStarts,
+    evaluate_batched,
+    train_lean_ppo,
+)
+from tunnelpark_gym.vector import TunnelParkVectorEnv
+
+ENV_ID = "tunnelpark_gym:TunnelPark-v0"
+
+
+def _model(seed=0, arch=(16,)):
+    env = gym.make(ENV_ID)
+    return make_ppo(env.observation_space, env.action_space, PolicySpec(arch, "tanh", -0.5), seed)
+
+
+# ------------------------------------------------------------------ restart
+def test_restart_starts_a_new_episode_where_asked_and_refuses_collisions():
+    env = TunnelParkVectorEnv(3, family="perpendicular", difficulty=0.5)
+    env.reset(seed=11)
+    for _ in range(5):
+        env.step(np.full((3, 2), 0.5))
+    goal = env.goals_pose[0]
+    inside = [goal[0], goal[1], env.goal_theta[0], 0.0, 0.0]  # the goal pose is free
+    far = env.state[2].copy()
+    far[:2] = env.regions[2, :2] - 50.0  # far outside the region: a collision
+    before = env.state[2].copy(), env.steps[2]
+    obs, ok = env.restart([0, 2], [inside, far])
+    assert ok.tolist() == [True, False]
+    np.testing.assert_allclose(env.state[0], inside)
+    assert env.steps[0] == 0
+    np.testing.assert_array_equal(env.state[2], before[0])  # refused: unchanged
+    assert env.steps[2] == before[1] and not env.collision[2]
+    # the observation is the single env's at that start in the same scene
+    single = gym.make(ENV_ID).unwrapped
+    o1, _ = single.reset(options={"scenario": env.scenarios[0], "start": inside})
+    np.testing.assert_allclose(obs[0], o1, atol=1e-6)
+    with pytest.raises(ValueError, match="finite"):
+        env.restart([1], [[np.nan, 0, 0, 0, 0]])
+    with pytest.raises(ValueError, match="indices"):
+        env.restart([5], [inside])
+
+
+# ------------------------------------------------------------------ pieces
+def test_shaping_potential_by_hand():
+    s = Shaping(scale=1.0, position=2.0, heading=0.5, speed=1.0)
+    phi = s.potential(np.array([3.0, 0.0]), np.array([-0.4, 0.2]), np.array([1.0, 0.5]))
+    np.testing.assert_allclose(phi, [-(6.0 + 0.2 + 0.25), -(0.0 + 0.1 + 0.5)])
+    with pytest.raises(ValueError, match="Shaping.scale"):
+        Shaping(scale=-1.0)
+
+
+def test_gaussian_kl_matches_torch():
+    mu_p, ls_p = torch.tensor([[0.1, -0.3]]), torch.tensor([[-1.0, -0.5]])
+    mu_q, ls_q = torch.tensor([[0.4, 0.2]]), torch.tensor([[-0.7, -1.2]])
+    p = torch.distributions.Normal(mu_p, ls_p.exp())
+    q = torch.distributions.Normal(mu_q, ls_q.exp())
+    want = torch.distributions.kl_divergence(p, q).sum(-1)
+    torch.testing.assert_close(_gaussian_kl(mu_p, ls_p, mu_q, ls_q), want)
+
+
+def test_start_curriculum_grows_the_radius_and_fades_out():
+    spec = StartCurriculum(fraction=0.8, radius_start=1.0, radius_step=1.0, threshold=0.5,
+                           fade=0.25)  # fmt: skip
+    assert spec.share(1, 100) == pytest.approx(0.8)
+    assert spec.share(76, 100) == pytest.approx(0.8)
+    assert spec.share(88, 100) == pytest.approx(0.8 * 13 / 25)
+    assert StartCurriculum().share(1, 10) == 0.0
+    near = _NearStarts(spec, 4, seed=0)
+    near.near[:] = True
+    for _ in range(50):  # 200 near-goal episodes, 3 in 4 parked: the radius steps up
+        near.finished(np.ones(4, bool), np.array([1, 1, 1, 0], bool))
+        near.near[:] = True
+    assert near.radius == 2.0 and near.last_rate == 0.75
+    for _ in range(50):  # then 1 in 4: it stays
+        near.finished(np.ones(4, bool), np.array([1, 0, 0, 0], bool))
+        near.near[:] = True
+    assert near.radius == 2.0 and near.last_rate == 0.25
+    with pytest.raises(ValueError, match="fraction"):
+        StartCurriculum(fraction=1.5)
+
+
+def test_near_starts_lie_near_the_goal_and_are_collision_free():
+    env = TunnelParkVectorEnv(16, family="perpendicular", difficulty=0.5)
+    env.reset(seed=3)
+    near = _NearStarts(StartCurriculum(fraction=1.0, radius_start=1.0), 16, seed=1)
+    obs, moved, d0, h0 = near.restart(env, np.ones(16, bool), 1.0)
+    # some are refused (deeper into the bay than its end, or within 0.2 m of the goal)
+    assert 4 <= moved.size < 16
+    for i, d, h in zip(moved, d0, h0, strict=True):
+        dx, dy = env.state[i, :2] - env.goals_pose[i, :2]
+        assert math.hypot(dx, dy) == pytest.approx(d) and d <= 1.0 * math.hypot(1, 0.25)
+        assert abs(h) <= 0.15 * d + 1e-9 and not env.collision[i]
+    np.testing.assert_array_equal(obs[moved], env.obs[moved])
+    assert near.near[moved].all()
+
+
+# ------------------------------------------------------------------ evaluation
+def test_batched_evaluation_matches_single_env_episodes():
+    model = _model(seed=4)
+    seeds = [5, 6, 7]
+    res = evaluate_batched(model.policy, ["parallel"], 0.5, seeds, max_steps=30)
+    outcomes = []
+    for s in seeds:
+        env = gym.make(ENV_ID, family="parallel", difficulty=0.5, max_episode_steps=30)
+        obs, _ = env.reset(seed=s)
+        total = 0.0
+        while True:
+            a, _ = model.predict(obs, deterministic=True)
+            obs, r, term, trunc, info = env.step(a)
+            total += r
+            if term or trunc:
+                break
+        outcomes.append(("ok" if info["is_success"] else "col" if info["collision"] else "to",
+                         total))  # fmt: skip
+    p = res["parallel"]
+    assert p["episodes"] == 3
+    assert p["collision"] == pytest.approx(sum(o == "col" for o, _ in outcomes) / 3)
+    assert p["timeout"] == pytest.approx(sum(o == "to" for o, _ in outcomes) / 3)
+    assert p["mean_reward"] == pytest.approx(np.mean([t for _, t in outcomes]), rel=1e-5)
+
+
+# ------------------------------------------------------------------ the loop
+def _cfg(**kw):
+    base = dict(total_steps=4 * 16 * 2, n_envs=4, n_steps=16, epochs=1, minibatch=32,
+                eval_every=1, eval_episodes=1, threads=1)  # fmt: skip
+    base.update(kw)
+    return LeanPPOConfig(**base)
+
+
+def test_lean_ppo_writes_its_files_and_logs(tmp_path):
+    from stable_baselines3 import PPO
+
+    model = _model()
+    s = train_lean_ppo(model, _cfg(starts=StartCurriculum(fraction=0.5)), ("perpendicular",),
+                       0.5, tmp_path, seed=0, val_seeds=[123], progress=False)  # fmt: skip
+    assert s["timesteps"] == 128 and s["updates"] == 2
+    assert [r["timesteps"] for r in s["eval"]] == [0, 64, 128]
+    for name in ("model.zip", "best.zip", "eval.csv", "run.json", "success_vs_steps.png"):
+        assert (tmp_path / name).is_file(), name
+    run = json.loads((tmp_path / "run.json").read_text())
+    assert run["config"]["starts"]["fraction"] == 0.5 and run["trainer"] == "lean"
+    assert PPO.load(tmp_path / "model.zip").num_timesteps == 128
+
+
+def test_value_warmup_moves_the_value_net_only(tmp_path):
+    model = _model(seed=1)
+    before = {k: v.clone() for k, v in model.policy.state_dict().items()}
+    train_lean_ppo(model, _cfg(value_warmup=2, lr=1e-2), ("parallel",), 0.5, tmp_path, seed=0,
+                   val_seeds=[1], progress=False)  # fmt: skip
+    after = model.policy.state_dict()
+    for k in before:
+        same = torch.equal(before[k], after[k])
+        if k.startswith(("value_net", "mlp_extractor.value_net")):
+            assert not same, k
+        else:
+            assert same, k
+
+
+def test_anchor_keeps_the_policy_near_its_start(tmp_path):
+    drift = {}
+    for coef in (0.0, 100.0):
+        model = _model(seed=2)
+        w0 = model.policy.action_net.weight.detach().clone()
+        out = tmp_path / f"a{coef}"
+        out.mkdir()
+        train_lean_ppo(model, _cfg(anchor_coef=coef, lr=3e-3, epochs=4), ("parallel",), 0.5,
+                       out, seed=0, val_seeds=[1], progress=False)  # fmt: skip
+        drift[coef] = float((model.policy.action_net.weight - w0).abs().sum())
+    assert drift[100.0] < drift[0.0]
+
+
+def test_ctrl_c_keeps_the_model_and_the_log(tmp_path, monkeypatch):
+    calls = {"n": 0}
+    real = TunnelParkVectorEnv.step
+
+    def step(self, actions):
+        if self.num_envs == 4:  # the training env (validation runs one car)
+            calls["n"] += 1
+            if calls["n"] == 40:  # inside the third update's rollout
+                raise KeyboardInterrupt
+        return real(self, actions)
+
+    monkeypatch.setattr(TunnelParkVectorEnv, "step", step)
+    with pytest.raises(KeyboardInterrupt):
+        train_lean_ppo(_model(), _cfg(total_steps=4 * 16 * 5), ("parallel",), 0.5, tmp_path,
+                       seed=0, val_seeds=[2], progress=False)  # fmt: skip
+    run = json.loads((tmp_path / "run.json").read_text())
+    assert run["interrupted"] and (tmp_path / "model.zip").is_file()
+    assert run["timesteps"] >= 64

@@ -1,0 +1,678 @@
+"""A lean PPO for the native batched env: the training loop of ``train_rl --algo ppo``.
+
+Why not SB3's ``PPO.learn``: its rollout loop runs per step through callbacks, a
+``RolloutBuffer`` of numpy copies and per-minibatch Python bookkeeping sized for a handful of
+envs; on :class:`tunnelpark_gym.vector.TunnelParkVectorEnv` with hundreds of cars that loop,
+not the simulator, is the cost (``docs/notes/rl.md`` has the side-by-side figures). This loop
+keeps the same pieces, in tensors:
+
+* the network is an SB3 ``ActorCriticPolicy`` (:func:`tunnelpark_gym.learning.model.make_ppo`),
+  so every checkpoint is a plain ``PPO`` zip (``PPO.load``, ``experiments.evaluate``);
+* rollouts of ``n_steps`` per car, GAE(lambda), clipped surrogate, clipped value loss (no),
+  entropy bonus, global gradient clipping, linear learning-rate decay: PPO as in SB3 and
+  CleanRL; a truncated episode bootstraps from the value of its final observation;
+* :class:`Shaping`: potential-based reward shaping ``gamma Phi(s') - Phi(s)`` (Ng et al. 1999:
+  it leaves the optimal policy unchanged) from the env's ``distance`` / ``heading_error`` /
+  ``speed`` infos, added to the env's reward; then the reward is divided by a running
+  standard deviation of the discounted return (as SB3's ``VecNormalize``);
+* ``anchor_coef``: a KL(reference || policy) penalty towards a frozen copy of the starting
+  policy (fine-tuning a BC / DAgger policy without wiping it out), and ``value_warmup``
+  updates that fit the value net only, on the starting policy's own returns, before the
+  policy moves;
+* :class:`Curriculum`: the training difficulty starts low and steps up whenever the
+  validation success at the current difficulty reaches a threshold;
+* validation every ``eval_every`` updates on fixed validation seeds (never test seeds),
+  all episodes at once in one batched env (:func:`evaluate_batched`).
+
+:func:`train_lean_ppo` runs it and writes ``model.zip`` (last), ``best.zip`` (best validation
+success at the target difficulty), ``eval.csv``, ``success_vs_steps.png``, TensorBoard logs
+(``tb/``, when tensorboard is installed) and ``run.json``. Ctrl-C stops at the next update and
+keeps everything written so far plus the current model.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from planners.validation import check_int, check_number
+
+__all__ = [
+    "LeanPPOConfig",
+    "Shaping",
+    "Curriculum",
+    "StartCurriculum",
+    "evaluate_batched",
+    "train_lean_ppo",
+]
+
+
+# ============================================================================ settings
+@dataclass(frozen=True)
+class Shaping:
+    """The potential ``Phi(s) = -(position d + heading |e| + speed |v| / (1 + d))`` (d in m, e
+    the wrapped heading error in rad, v in m/s), added as ``scale (gamma Phi(s') - Phi(s))``.
+    ``scale`` 0 switches shaping off."""
+
+    scale: float = 1.0
+    position: float = 1.0
+    heading: float = 1.0
+    speed: float = 0.5
+
+    def __post_init__(self) -> None:
+        for name in ("scale", "position", "heading", "speed"):
+            check_number("Shaping", name, getattr(self, name), lo=0.0)
+
+    def potential(self, distance, heading_error, speed) -> np.ndarray:
+        d = np.asarray(distance, dtype=np.float64)
+        return -(
+            self.position * d
+            + self.heading * np.abs(np.asarray(heading_error, dtype=np.float64))
+            + self.speed * np.asarray(speed, dtype=np.float64) / (1.0 + d)
+        )
+
+
+@dataclass(frozen=True)
+class Curriculum:
+    """Train at ``start`` difficulty; after each validation whose success at the current
+    difficulty is at least ``threshold``, step up by ``step`` until the target difficulty.
+    ``start`` None: no curriculum (train at the target from the first step)."""
+
+    start: float | None = None
+    step: float = 0.1
+    threshold: float = 0.7
+
+    def __post_init__(self) -> None:
+        if self.start is not None:
+            check_number("Curriculum", "start", self.start, 0.0, 1.0)
+        check_number("Curriculum", "step", self.step, 0.0, 1.0, lo_open=True)
+        check_number("Curriculum", "threshold", self.threshold, 0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class StartCurriculum:
+    """A reverse curriculum (Florensa et al. 2017): a share ``fraction`` of the new episodes
+    start near the goal instead of at the scene's start, standing, at the goal pose moved by
+    ``a`` m along the goal's heading (``|a| <= radius``), up to ``|a| / 4`` m sideways and turned
+    by up to ``0.15 |a|`` rad (at most pi): a cone that opens away from the goal, so the nearest
+    starts need no sideways correction (a car cannot move sideways; starts beside the goal,
+    inside a bay, need a full manoeuvre and were the hardest ones to learn). Starts that
+    collide are refused (the scene's own start stays). ``radius`` starts at ``radius_start`` and grows by ``radius_step`` (up to
+    ``radius_max``) whenever at least 200 near-goal episodes since the last change parked at
+    a rate of ``threshold`` or more. The share falls linearly to 0 over the last ``fade`` of
+    the updates, so training ends on the env's own starts. ``fraction`` 0: off."""
+
+    fraction: float = 0.0
+    radius_start: float = 0.5
+    radius_step: float = 1.0
+    radius_max: float = 12.0
+    threshold: float = 0.5
+    fade: float = 0.25
+
+    def __post_init__(self) -> None:
+        check_number("StartCurriculum", "fraction", self.fraction, 0.0, 1.0)
+        check_number("StartCurriculum", "radius_start", self.radius_start, 0.0, 100.0, lo_open=True)
+        check_number("StartCurriculum", "radius_step", self.radius_step, 0.0, 100.0)
+        check_number("StartCurriculum", "radius_max", self.radius_max, 0.0, 100.0, lo_open=True)
+        check_number("StartCurriculum", "threshold", self.threshold, 0.0, 1.0)
+        check_number("StartCurriculum", "fade", self.fade, 0.0, 1.0)
+
+    def share(self, update: int, updates: int) -> float:
+        """The share of near-goal starts at ``update`` (1-based) of ``updates``."""
+        if self.fraction <= 0:
+            return 0.0
+        left = 1.0 - (update - 1) / updates
+        return self.fraction * min(1.0, left / self.fade) if self.fade > 0 else self.fraction
+
+
+class _NearStarts:
+    """The state of a :class:`StartCurriculum` during a run."""
+
+    def __init__(self, spec: StartCurriculum, n: int, seed: int):
+        self.spec = spec
+        self.radius = spec.radius_start
+        self.rng = np.random.default_rng([int(seed), 7])
+        self.near = np.zeros(n, dtype=bool)
+        self.results: list[float] = []
+        self.last_rate = math.nan
+
+    def finished(self, done: np.ndarray, success: np.ndarray) -> None:
+        m = done & self.near
+        if m.any():
+            self.results.extend(success[m].astype(float).tolist())
+        self.near[done] = False
+        sp = self.spec
+        if len(self.results) >= 200 and self.radius < sp.radius_max:
+            self.last_rate = float(np.mean(self.results))
+            if self.last_rate >= sp.threshold:
+                self.radius = min(sp.radius_max, self.radius + sp.radius_step)
+            self.results = []
+
+    def restart(self, env, done: np.ndarray, share: float):
+        """Move a share of the just-reset sub-envs to near-goal starts; returns (obs or None,
+        indices moved, their distances, heading errors)."""
+        cand = np.flatnonzero(done)
+        if share <= 0 or not cand.size:
+            return None, cand[:0], None, None
+        cand = cand[self.rng.random(cand.size) < share]
+        if not cand.size:
+            return None, cand, None, None
+        r = self.radius
+        k = cand.size
+        a = self.rng.uniform(-r, r, k)
+        b = self.rng.uniform(-0.25, 0.25, k) * np.abs(a)
+        dth = self.rng.uniform(-1.0, 1.0, k) * np.minimum(math.pi, 0.15 * np.abs(a))
+        gx, gy, gc, gs = (env.goals_pose[cand, j] for j in range(4))
+        th = env.goal_theta[cand] + dth
+        states = np.column_stack(
+            [gx + a * gc - b * gs, gy + a * gs + b * gc, th, np.zeros(k), np.zeros(k)]
+        )
+        keep = np.hypot(a, b) > 0.2
+        cand, states, a, b, dth = cand[keep], states[keep], a[keep], b[keep], dth[keep]
+        obs, ok = env.restart(cand, states)
+        moved = cand[ok]
+        self.near[moved] = True
+        return obs, moved, np.hypot(a, b)[ok], dth[ok]
+
+
+@dataclass(frozen=True)
+class LeanPPOConfig:
+    """One run. Sizes: ``n_envs`` cars, ``n_steps`` per car per update, ``epochs`` passes over
+    each rollout in minibatches of ``minibatch`` states. The rest are PPO's usual knobs, plus
+    ``anchor_coef`` / ``value_warmup`` (module doc) and ``eval_every`` updates between
+    validations of ``eval_episodes`` episodes."""
+
+    total_steps: int = 10_000_000
+    n_envs: int = 256
+    n_steps: int = 64
+    epochs: int = 4
+    minibatch: int = 4096
+    lr: float = 3e-4
+    lr_decay: bool = True
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip: float = 0.2
+    ent_coef: float = 0.0
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    target_kl: float | None = None
+    anchor_coef: float = 0.0
+    value_warmup: int = 0
+    normalize_reward: bool = True
+    eval_every: int = 10
+    eval_episodes: int = 200
+    threads: int = 2
+    shaping: Shaping = field(default_factory=Shaping)
+    curriculum: Curriculum = field(default_factory=Curriculum)
+    starts: StartCurriculum = field(default_factory=StartCurriculum)
+
+    def __post_init__(self) -> None:
+        for name, lo in (("total_steps", 1), ("n_envs", 1), ("n_steps", 1), ("epochs", 1),
+                         ("minibatch", 1), ("eval_every", 1), ("eval_episodes", 1),
+                         ("value_warmup", 0), ("threads", 0)):  # fmt: skip
+            check_int("LeanPPOConfig", name, getattr(self, name), lo=lo)
+        check_number("LeanPPOConfig", "lr", self.lr, 0.0, 1.0, lo_open=True)
+        check_number("LeanPPOConfig", "gamma", self.gamma, 0.0, 1.0, lo_open=True)
+        check_number("LeanPPOConfig", "gae_lambda", self.gae_lambda, 0.0, 1.0)
+        check_number("LeanPPOConfig", "clip", self.clip, 0.0, 1.0, lo_open=True)
+        for name in ("ent_coef", "vf_coef", "max_grad_norm", "anchor_coef"):
+            check_number("LeanPPOConfig", name, getattr(self, name), lo=0.0)
+        if self.target_kl is not None:
+            check_number("LeanPPOConfig", "target_kl", self.target_kl, lo=0.0, lo_open=True)
+
+    @property
+    def updates(self) -> int:
+        return max(1, math.ceil(self.total_steps / (self.n_envs * self.n_steps)))
+
+
+# ============================================================================ helpers
+class _RunningStd:
+    """Running variance of the discounted return per car (SB3 ``VecNormalize``'s reward
+    scaling): rewards are divided by its standard deviation."""
+
+    def __init__(self, n: int, gamma: float):
+        self.ret = np.zeros(n)
+        self.gamma = gamma
+        self.count = 1e-4
+        self.mean = 0.0
+        self.var = 1.0
+
+    def update(self, reward: np.ndarray, done: np.ndarray) -> None:
+        self.ret = self.ret * self.gamma + reward
+        b_mean, b_var, b_n = float(self.ret.mean()), float(self.ret.var()), self.ret.size
+        delta = b_mean - self.mean
+        tot = self.count + b_n
+        self.mean += delta * b_n / tot
+        m2 = self.var * self.count + b_var * b_n + delta**2 * self.count * b_n / tot
+        self.var = m2 / tot
+        self.count = tot
+        self.ret[done] = 0.0
+
+    @property
+    def std(self) -> float:
+        return math.sqrt(self.var + 1e-8)
+
+
+def _final_rows(info: dict, key: str, done: np.ndarray, current: np.ndarray) -> np.ndarray:
+    """``current`` with the finished sub-envs' entries taken from ``info["final_info"]``."""
+    out = np.array(current, dtype=np.float64, copy=True)
+    if done.any():
+        out[done] = np.asarray(info["final_info"][key], dtype=np.float64)[done]
+    return out
+
+
+def evaluate_batched(policy, families, difficulty: float, seeds, max_steps: int = 600) -> dict:
+    """Deterministic episodes of ``policy`` (an SB3 policy) on the given seeds, one batched env
+    car per (family, seed): episode ``j`` of family ``f`` resets with ``seeds[j]``, exactly as
+    ``experiments.evaluate`` does with one env each. Returns success / collision / time-out
+    rates per family and overall."""
+    import torch
+
+    from tunnelpark_gym.vector import TunnelParkVectorEnv
+
+    fams = [f for f in families for _ in seeds]
+    all_seeds = [int(s) for _ in families for s in seeds]
+    env = TunnelParkVectorEnv(len(fams), family=fams, difficulty=difficulty,
+                              max_episode_steps=max_steps)  # fmt: skip
+    obs, _ = env.reset(seed=all_seeds)
+    n = len(fams)
+    outcome = np.zeros(n, dtype=np.int64)  # 0 running, 1 parked, 2 collision, 3 time-out
+    returns = np.zeros(n)
+    while (outcome == 0).any():
+        with torch.no_grad():
+            act, _ = policy.predict(obs, deterministic=True)
+        obs, rew, term, trunc, info = env.step(act)
+        returns += np.where(outcome == 0, rew, 0.0)
+        done = (term | trunc) & (outcome == 0)
+        if done.any():
+            fin = info["final_info"]
+            ok = np.asarray(fin["is_success"], dtype=bool)
+            col = np.asarray(fin["collision"], dtype=bool)
+            outcome[done & ok] = 1
+            outcome[done & ~ok & col] = 2
+            outcome[done & ~ok & ~col] = 3
+    env.close()
+    res: dict[str, Any] = {}
+    fam_arr = np.array(fams)
+    for f in [*families, "all"]:
+        m = np.ones(n, bool) if f == "all" else fam_arr == f
+        k = int(m.sum())
+        res[f] = {
+            "episodes": k,
+            "success": float((outcome[m] == 1).mean()),
+            "collision": float((outcome[m] == 2).mean()),
+            "timeout": float((outcome[m] == 3).mean()),
+            "mean_reward": float(returns[m].mean()),
+        }
+    return res
+
+
+def _gaussian_kl(mu_p, logstd_p, mu_q, logstd_q):
+    """KL(p || q) of diagonal Gaussians, summed over the action dimensions."""
+    var_p = (2 * logstd_p).exp()
+    var_q = (2 * logstd_q).exp()
+    return (logstd_q - logstd_p + (var_p + (mu_p - mu_q) ** 2) / (2 * var_q) - 0.5).sum(-1)
+
+
+def _dist_params(policy, obs):
+    dist = policy.get_distribution(obs).distribution
+    return dist.mean, dist.stddev.log()
+
+
+# ============================================================================ the loop
+def train_lean_ppo(
+    model,
+    cfg: LeanPPOConfig,
+    families: tuple[str, ...],
+    difficulty: float,
+    out: Path,
+    seed: int,
+    val_seeds: list[int],
+    max_episode_steps: int | None = None,
+    command: str = "",
+    progress: bool = True,
+    extra: dict | None = None,
+) -> dict[str, Any]:
+    """Train ``model`` (an SB3 ``PPO`` whose policy is trained in place) with ``cfg`` on
+    ``families`` (dealt round-robin over the cars) at ``difficulty`` (the curriculum's target);
+    writes the module doc's files into ``out`` (which must exist) and returns the summary."""
+    import torch
+    from stable_baselines3.common.utils import obs_as_tensor  # noqa: F401  (SB3 present)
+
+    from tunnelpark_gym.vector import TunnelParkVectorEnv
+
+    from .rl import plot_success_curve
+
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    torch.manual_seed(seed)
+    policy = model.policy
+    policy.set_training_mode(True)
+    opt = torch.optim.Adam(policy.parameters(), lr=cfg.lr, eps=1e-5)
+    ref = None
+    if cfg.anchor_coef > 0:
+        ref = copy.deepcopy(policy)
+        ref.set_training_mode(False)
+        for p in ref.parameters():
+            p.requires_grad_(False)
+    n, T = cfg.n_envs, cfg.n_steps
+    fams = [families[i % len(families)] for i in range(n)]
+    cur = cfg.curriculum
+    train_d = difficulty if cur.start is None else min(cur.start, difficulty)
+    limit = 600 if max_episode_steps is None else max_episode_steps
+    env = TunnelParkVectorEnv(n, family=fams, difficulty=train_d, max_episode_steps=limit)
+    obs, info = env.reset(seed=seed)
+    shp = cfg.shaping
+    phi = shp.potential(info["distance"], info["heading_error"], info["speed"])
+    scaler = _RunningStd(n, cfg.gamma) if cfg.normalize_reward else None
+    near = _NearStarts(cfg.starts, n, seed)
+    D = obs.shape[1]
+    b_obs = torch.zeros((T, n, D))
+    b_act = torch.zeros((T, n, 2))
+    b_logp = torch.zeros((T, n))
+    b_val = torch.zeros((T, n))
+    b_rew = np.zeros((T, n))
+    b_done = np.zeros((T, n))
+    tb = _tensorboard(out / "tb")
+    rows: list[dict[str, Any]] = []
+    best = -1.0
+    steps = 0
+    ep_success: list[float] = []
+    ep_return = np.zeros(n)
+    ep_returns: list[float] = []
+    t0 = time.perf_counter()
+    t_env = t_net = t_upd = 0.0
+    bar = _bar(cfg.updates, progress)
+    stopped = False
+    update = 0
+    try:
+        rows.append(_validate(policy, families, difficulty, env.difficulty, val_seeds, 0, 0.0))
+        _write_csv(out / "eval.csv", rows)
+        best = rows[0]["success_rate"]
+        model.save(out / "best.zip")
+        t0 = time.perf_counter()
+        for update in range(1, cfg.updates + 1):
+            frac = 1.0 - (update - 1) / cfg.updates
+            lr_now = cfg.lr * frac if cfg.lr_decay else cfg.lr
+            for g in opt.param_groups:
+                g["lr"] = lr_now
+            share = cfg.starts.share(update, cfg.updates)
+            policy.set_training_mode(False)
+            for t in range(T):
+                ta = time.perf_counter()
+                o = torch.as_tensor(obs)
+                with torch.no_grad():
+                    act, val, logp = policy(o)
+                tb_ = time.perf_counter()
+                a = act.numpy()
+                obs, rew, term, trunc, info = env.step(np.clip(a, -1.0, 1.0))
+                tc = time.perf_counter()
+                t_net += tb_ - ta
+                t_env += tc - tb_
+                done = term | trunc
+                d_next = _final_rows(info, "distance", done, info["distance"])
+                h_next = _final_rows(info, "heading_error", done, info["heading_error"])
+                v_next = _final_rows(info, "speed", done, info["speed"])
+                phi_next = shp.potential(d_next, h_next, v_next)
+                r = rew.astype(np.float64) + shp.scale * (phi_next - phi)
+                phi = np.where(
+                    done, shp.potential(info["distance"], info["heading_error"], info["speed"]),
+                    phi_next,
+                )  # fmt: skip
+                ep_return += rew
+                if done.any():
+                    fin = info["final_info"]
+                    succ = np.asarray(fin["is_success"], dtype=bool)
+                    for i in np.flatnonzero(done & ~near.near):
+                        ep_success.append(float(succ[i]))
+                        ep_returns.append(float(ep_return[i]))
+                    ep_return[done] = 0.0
+                    near.finished(done, succ)
+                    new_obs, moved, d0, h0 = near.restart(env, done, share)
+                    if new_obs is not None:
+                        obs = new_obs
+                        phi[moved] = shp.potential(d0, h0, np.zeros(moved.size))
+                if scaler is not None:
+                    scaler.update(r, done)
+                    r = r / scaler.std
+                if trunc.any():  # bootstrap the cut episodes from their last observation
+                    idx = np.flatnonzero(trunc & ~term)
+                    if idx.size:
+                        fo = np.stack([info["final_obs"][i] for i in idx])
+                        with torch.no_grad():
+                            v_fin = policy.predict_values(torch.as_tensor(fo)).squeeze(-1)
+                        r[idx] += cfg.gamma * v_fin.numpy().astype(np.float64)
+                b_obs[t] = o
+                b_act[t] = act
+                b_logp[t] = logp
+                b_val[t] = val.squeeze(-1)
+                b_rew[t] = r
+                b_done[t] = done
+                steps += n
+            td = time.perf_counter()
+            with torch.no_grad():
+                last_val = policy.predict_values(torch.as_tensor(obs)).squeeze(-1).numpy()
+            vals = b_val.numpy()
+            adv = np.zeros((T, n))
+            gae = np.zeros(n)
+            for t in reversed(range(T)):
+                nxt = last_val if t == T - 1 else vals[t + 1]
+                nonterm = 1.0 - b_done[t]
+                delta = b_rew[t] + cfg.gamma * nxt * nonterm - vals[t]
+                gae = delta + cfg.gamma * cfg.gae_lambda * nonterm * gae
+                adv[t] = gae
+            ret = adv + vals
+            stats = _update(policy, ref, opt, cfg, b_obs, b_act, b_logp, adv, ret,
+                            value_only=update <= cfg.value_warmup)  # fmt: skip
+            t_upd += time.perf_counter() - td
+            policy.set_training_mode(False)
+            stats["lr"] = lr_now
+            stats["train_difficulty"] = env.difficulty
+            stats["start_radius"] = near.radius if share > 0 else 0.0
+            stats["near_share"] = share
+            if share > 0:
+                stats["near_success"] = near.last_rate
+            if ep_success:
+                stats["train_success"] = float(np.mean(ep_success[-2000:]))
+                stats["train_return"] = float(np.mean(ep_returns[-2000:]))
+            elapsed = time.perf_counter() - t0
+            stats["steps_per_second"] = steps / elapsed
+            if tb is not None:
+                for k, v in stats.items():
+                    tb.add_scalar(f"train/{k}", v, steps)
+            if update % cfg.eval_every == 0 or update == cfg.updates:
+                row = _validate(policy, families, difficulty, env.difficulty, val_seeds, steps,
+                                elapsed)  # fmt: skip
+                rows.append(row)
+                _write_csv(out / "eval.csv", rows)
+                model.num_timesteps = steps
+                if tb is not None:
+                    for k, v in row.items():
+                        if k not in ("timesteps",):
+                            tb.add_scalar(f"eval/{k}", v, steps)
+                    tb.flush()
+                if row["success_rate"] > best:
+                    best = row["success_rate"]
+                    model.save(out / "best.zip")
+                model.save(out / "model.zip")
+                if cur.start is not None and env.difficulty < difficulty - 1e-9:
+                    if row["success_train_difficulty"] >= cur.threshold:
+                        env.difficulty = min(difficulty, env.difficulty + cur.step)
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(
+                    steps=steps, sps=f"{steps / elapsed:.0f}", d=f"{env.difficulty:.2f}",
+                    r=f"{near.radius:.0f}" if share > 0 else "-",
+                    ok=f"{stats.get('train_success', 0):.2f}",
+                    val=f"{rows[-1]['success_rate']:.2f}" if rows else "-",
+                )  # fmt: skip
+    except KeyboardInterrupt:
+        stopped = True
+    finally:
+        if bar is not None:
+            bar.close()
+    seconds = time.perf_counter() - t0
+    model.num_timesteps = steps
+    model.save(out / "model.zip")
+    if rows:
+        plot_success_curve(rows, out / "success_vs_steps.png", f"lean PPO on {', '.join(families)}")
+    if tb is not None:
+        tb.close()
+    summary = {
+        "command": command,
+        "algo": "PPO",
+        "trainer": "lean",
+        "env_id": "TunnelPark-v0",
+        "families": list(families),
+        "difficulty": difficulty,
+        "max_episode_steps": limit,
+        "seed": seed,
+        "timesteps": steps,
+        "updates": update,
+        "interrupted": stopped,
+        "train_seconds": seconds,
+        "steps_per_second": steps / max(seconds, 1e-9),
+        "seconds_env": t_env,
+        "seconds_inference": t_net,
+        "seconds_update": t_upd,
+        "config": _jsonable(asdict(cfg)),
+        "validation_seeds": [int(val_seeds[0]), int(val_seeds[-1])] if val_seeds else [],
+        "eval": rows,
+        "best_success_rate": best,
+        "final_success_rate": rows[-1]["success_rate"] if rows else math.nan,
+        **(extra or {}),
+    }
+    (out / "run.json").write_text(json.dumps(summary, indent=2) + "\n")
+    env.close()
+    if stopped:
+        raise KeyboardInterrupt
+    return summary
+
+
+def _update(policy, ref, opt, cfg: LeanPPOConfig, b_obs, b_act, b_logp, adv, ret, value_only):
+    import torch
+
+    policy.set_training_mode(True)
+    T, n = adv.shape
+    N = T * n
+    obs = b_obs.reshape(N, -1)
+    act = b_act.reshape(N, 2)
+    old_logp = b_logp.reshape(N)
+    advt = torch.as_tensor(adv.reshape(N), dtype=torch.float32)
+    rett = torch.as_tensor(ret.reshape(N), dtype=torch.float32)
+    mb = min(cfg.minibatch, N)
+    clipfracs, kls, pls, vls, anchors = [], [], [], [], []
+    for _ in range(cfg.epochs):
+        perm = torch.randperm(N)
+        for s in range(0, N - mb + 1, mb):
+            idx = perm[s : s + mb]
+            o = obs[idx]
+            if value_only:
+                v = policy.predict_values(o).squeeze(-1)
+                loss = 0.5 * ((v - rett[idx]) ** 2).mean()
+                vls.append(loss.item())
+            else:
+                v, logp, ent = policy.evaluate_actions(o, act[idx])
+                v = v.squeeze(-1)
+                ratio = (logp - old_logp[idx]).exp()
+                a = advt[idx]
+                a = (a - a.mean()) / (a.std() + 1e-8)
+                pl = -torch.min(ratio * a, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * a).mean()
+                vl = 0.5 * ((v - rett[idx]) ** 2).mean()
+                loss = pl + cfg.vf_coef * vl
+                if ent is not None and cfg.ent_coef:
+                    loss = loss - cfg.ent_coef * ent.mean()
+                if ref is not None:
+                    with torch.no_grad():
+                        mu_r, ls_r = _dist_params(ref, o)
+                    mu, ls = _dist_params(policy, o)
+                    anchor = _gaussian_kl(mu_r, ls_r, mu, ls).mean()
+                    loss = loss + cfg.anchor_coef * anchor
+                    anchors.append(anchor.item())
+                with torch.no_grad():
+                    lr_ = logp - old_logp[idx]
+                    kls.append(float(((lr_.exp() - 1) - lr_).mean()))
+                    clipfracs.append(float(((ratio - 1).abs() > cfg.clip).float().mean()))
+                pls.append(pl.item())
+                vls.append(vl.item())
+            opt.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.max_grad_norm)
+            opt.step()
+        if cfg.target_kl is not None and kls and kls[-1] > cfg.target_kl:
+            break
+    out = {"value_loss": float(np.mean(vls)) if vls else 0.0}
+    if pls:
+        out.update(policy_loss=float(np.mean(pls)), approx_kl=float(np.mean(kls)),
+                   clip_fraction=float(np.mean(clipfracs)))  # fmt: skip
+    if anchors:
+        out["anchor_kl"] = float(np.mean(anchors))
+    with torch.no_grad():
+        out["std"] = float(policy.log_std.exp().mean())
+    return out
+
+
+def _validate(policy, families, target_d, train_d, seeds, steps, elapsed) -> dict[str, Any]:
+    res = evaluate_batched(policy, families, target_d, seeds)
+    row: dict[str, Any] = {
+        "timesteps": steps,
+        "seconds": round(elapsed, 1),
+        "train_difficulty": train_d,
+        "success_rate": res["all"]["success"],
+        "collision_rate": res["all"]["collision"],
+        "timeout_rate": res["all"]["timeout"],
+        "mean_reward": res["all"]["mean_reward"],
+    }
+    for f in families:
+        row[f"success_{f}"] = res[f]["success"]
+    if abs(train_d - target_d) > 1e-9:
+        row["success_train_difficulty"] = evaluate_batched(policy, families, train_d, seeds)["all"][
+            "success"
+        ]
+    else:
+        row["success_train_difficulty"] = row["success_rate"]
+    return row
+
+
+def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
+    keys: list[str] = []
+    for r in rows:
+        keys += [k for k in r if k not in keys]
+    tmp = path.with_suffix(".tmp")
+    with tmp.open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=keys)
+        w.writeheader()
+        w.writerows(rows)
+    tmp.replace(path)
+
+
+def _tensorboard(path: Path):
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:  # tensorboard not installed: the CSV and run.json still hold it all
+        return None
+    return SummaryWriter(str(path))
+
+
+def _bar(total: int, progress: bool):
+    if not progress:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit="update", dynamic_ncols=True)
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    return obj
