@@ -387,7 +387,18 @@ def _read_curve(path: Path) -> list[tuple[float, float]]:
 
 
 def _curve_source(run: Path) -> Path:
-    """What ``--rl-curve RUN_DIR`` draws from (``eval.csv``, checked now) or copies."""
+    """What ``--rl-curve RUN_DIR`` draws from (``eval.csv``, checked now) or copies; also an
+    ``eval.csv``-format file, or a shipped policy's name (its ``NAME_eval.csv``)."""
+    from tunnelpark_gym.policies import SHIPPED, shipped_path
+
+    if not run.exists() and str(run) in SHIPPED:
+        try:
+            run = shipped_path(str(run)).with_name(f"{run}_eval.csv")
+        except FileNotFoundError as exc:
+            raise ValueError(f"--rl-curve: {exc}") from None
+    if run.is_file() and run.suffix == ".csv":
+        _read_curve(run)
+        return run
     if not run.is_dir():
         raise ValueError(f"--rl-curve: no such train_rl folder {str(run)!r}")
     if (run / "eval.csv").is_file():
@@ -500,7 +511,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sac-her", default=None, help="train_rl output folder (or model) of SAC+HER")
     p.add_argument(
         "--rl-curve", type=Path, default=None, metavar="RUN_DIR",
-        help="train_rl run whose success-vs-steps curve (eval.csv) goes into the report",
+        help="train_rl run (its eval.csv), an eval.csv file, or a shipped name (rl, rl_ft): the "
+        "success-vs-steps curve that goes into the report",
     )  # fmt: skip
     p.add_argument("--no-random", action="store_true", help="leave the random policy out")
     p.add_argument(

@@ -88,6 +88,15 @@ def build_parser() -> argparse.ArgumentParser:
         "--start-share", type=float, default=0.0,
         help="reverse curriculum: share of episodes started near the goal (fades out at the end)",
     )  # fmt: skip
+    lean.add_argument("--start-radius", type=float, default=0.5, help="m: its first radius")
+    lean.add_argument(
+        "--start-mode", choices=("line", "cone"), default="line",
+        help="line: between the goal and the scene's start; cone: around the goal's axis",
+    )  # fmt: skip
+    lean.add_argument(
+        "--start-threshold", type=float, default=0.5,
+        help="the radius grows by 1 m when the near-goal episodes park at this rate",
+    )  # fmt: skip
     lean.add_argument(
         "--anchor", type=float, default=0.0,
         help="weight of KL(initial policy || policy): keeps a fine-tuned --init policy close",
@@ -124,6 +133,11 @@ def main(argv: list[str] | None = None) -> int:
         s = train(config, command)
     except ValueError as exc:
         raise SystemExit(f"train_rl: {exc}") from None
+    except KeyboardInterrupt:
+        write_settings(out / "settings.toml", parser, args, note=command)
+        kept = sorted(p.name for p in out.glob("*") if p.suffix in (".zip", ".csv", ".json"))
+        print(f"train_rl: interrupted; kept {out}: {', '.join(kept) or 'nothing'}", file=sys.stderr)
+        return 130
     write_settings(out / "settings.toml", parser, args, note=command)
     print(
         f"{s['algo']}{' + HER' if s['her'] else ''}: {s['timesteps']} steps in "

@@ -16,6 +16,7 @@ from tunnelpark_gym.learning.ppo import (
     LeanPPOConfig,
     Shaping,
     StartCurriculum,
+    _final_rows,
     _gaussian_kl,
     _NearStarts,
     evaluate_batched,
@@ -100,7 +101,8 @@ def test_start_curriculum_grows_the_radius_and_fades_out():
 def test_near_starts_lie_near_the_goal_and_are_collision_free():
     env = TunnelParkVectorEnv(16, family="perpendicular", difficulty=0.5)
     env.reset(seed=3)
-    near = _NearStarts(StartCurriculum(fraction=1.0, radius_start=1.0), 16, seed=1)
+    spec = StartCurriculum(fraction=1.0, radius_start=1.0, mode="cone")
+    near = _NearStarts(spec, 16, seed=1)
     obs, moved, d0, h0 = near.restart(env, np.ones(16, bool), 1.0)
     # some are refused (deeper into the bay than its end, or within 0.2 m of the goal)
     assert 4 <= moved.size < 16
@@ -205,3 +207,72 @@ def test_ctrl_c_keeps_the_model_and_the_log(tmp_path, monkeypatch):
     run = json.loads((tmp_path / "run.json").read_text())
     assert run["interrupted"] and (tmp_path / "model.zip").is_file()
     assert run["timesteps"] >= 64
+
+
+# ------------------------------------------------------------------ shipped value nets
+def _returns_to_go(model, family: str, seeds, gamma: float = 0.995):
+    """(V(s_t), shaped discounted return-to-go) over deterministic episodes of ``model``."""
+    shp = Shaping()
+    env = TunnelParkVectorEnv(len(seeds), family=family, difficulty=0.5, max_episode_steps=600)
+    obs, info = env.reset(seed=list(seeds))
+    phi = shp.potential(info["distance"], info["heading_error"], info["speed"])
+    live = np.ones(len(seeds), bool)
+    vals, rews, alive, dones = [], [], [], []
+    while live.any():
+        with torch.no_grad():
+            v = model.policy.predict_values(torch.as_tensor(obs)).squeeze(-1).numpy()
+        act, _ = model.predict(obs, deterministic=True)
+        obs, rew, term, trunc, info = env.step(act)
+        done = term | trunc
+        nxt = [_final_rows(info, k, done, info[k]) for k in ("distance", "heading_error", "speed")]
+        nphi = shp.potential(*nxt)
+        vals.append(v)
+        rews.append(rew + nphi - phi)
+        alive.append(live.copy())
+        dones.append(done)
+        phi = shp.potential(info["distance"], info["heading_error"], info["speed"])
+        live &= ~done
+    vals, rews, alive, dones = (np.array(x) for x in (vals, rews, alive, dones))
+    g = np.zeros(len(seeds))
+    ret = np.zeros_like(rews)
+    for t in reversed(range(len(rews))):
+        g = rews[t] + gamma * g * (1.0 - dones[t])
+        ret[t] = g
+    return vals[alive], ret[alive]
+
+
+@pytest.mark.parametrize("name", ["bc", "dagger", "rl", "rl_ft"])
+def test_shipped_value_nets_are_trained(name):
+    """A value net fitted to the policy's returns predicts them: its values correlate with the
+    shaped return-to-go of the policy's own episodes (an untrained head does not)."""
+    from tunnelpark_gym.policies import SHIPPED, load_shipped
+
+    if name not in SHIPPED:
+        pytest.skip(f"{name} is not shipped")
+    model = load_shipped(name)
+    corr = []
+    for family in ("parallel", "perpendicular"):
+        v, g = _returns_to_go(model, family, range(900_000, 900_016))
+        corr.append(np.corrcoef(v, g)[0, 1])
+    assert np.mean(corr) > 0.5, corr
+    fresh = _model(seed=0, arch=(8,))
+    v0, g0 = _returns_to_go(fresh, "parallel", range(900_000, 900_004))
+    assert not np.corrcoef(v0, g0)[0, 1] > 0.5  # the test can fail: a random head fails it
+
+
+def test_line_starts_lie_between_the_goal_and_the_scene_start():
+    env = TunnelParkVectorEnv(16, family="parallel", difficulty=0.5)
+    env.reset(seed=8)
+    start = env.state.copy()
+    near = _NearStarts(StartCurriculum(fraction=1.0, radius_start=3.0), 16, seed=2)
+    obs, moved, d0, h0 = near.restart(env, np.ones(16, bool), 1.0)
+    assert moved.size >= 4
+    for i, d in zip(moved, d0, strict=True):
+        g = env.goals_pose[i, :2]
+        seg = start[i, :2] - g
+        lam = d / np.hypot(*seg)
+        np.testing.assert_allclose(env.state[i, :2], g + lam * seg, atol=1e-9)
+        assert 0.2 < d <= 3.0 and 0 < lam <= 1
+    near.radius = 1e3  # past the scene's start: the start itself at most
+    _, moved, d0, _ = near.restart(env, np.ones(16, bool), 1.0)
+    assert (d0 <= np.hypot(*(start[moved, :2] - env.goals_pose[moved, :2]).T) + 1e-9).all()

@@ -100,12 +100,18 @@ class Curriculum:
 @dataclass(frozen=True)
 class StartCurriculum:
     """A reverse curriculum (Florensa et al. 2017): a share ``fraction`` of the new episodes
-    start near the goal instead of at the scene's start, standing, at the goal pose moved by
-    ``a`` m along the goal's heading (``|a| <= radius``), up to ``|a| / 4`` m sideways and turned
-    by up to ``0.15 |a|`` rad (at most pi): a cone that opens away from the goal, so the nearest
-    starts need no sideways correction (a car cannot move sideways; starts beside the goal,
-    inside a bay, need a full manoeuvre and were the hardest ones to learn). Starts that
-    collide are refused (the scene's own start stays). ``radius`` starts at ``radius_start`` and grows by ``radius_step`` (up to
+    start nearer the goal than the scene's start, standing. ``mode``:
+
+    * ``"line"`` (default): on the segment from the goal pose to the scene's own start, at a
+      distance from the goal drawn uniformly up to ``radius`` (heading interpolated the same
+      way), so the starts grow towards the ones the policy is tested on;
+    * ``"cone"``: the goal pose moved by ``a`` m along the goal's heading (``|a| <= radius``),
+      up to ``|a| / 4`` m sideways and turned by up to ``0.15 |a|`` rad (at most pi): a cone that
+      opens away from the goal (a car cannot move sideways: starts beside the goal, inside a
+      bay, need a full manoeuvre and were the hardest to learn).
+
+    Starts that collide, or lie within 0.2 m of the goal, are refused (the scene's own start
+    stays). ``radius`` starts at ``radius_start`` and grows by ``radius_step`` (up to
     ``radius_max``) whenever at least 200 near-goal episodes since the last change parked at
     a rate of ``threshold`` or more. The share falls linearly to 0 over the last ``fade`` of
     the updates, so training ends on the env's own starts. ``fraction`` 0: off."""
@@ -113,11 +119,14 @@ class StartCurriculum:
     fraction: float = 0.0
     radius_start: float = 0.5
     radius_step: float = 1.0
-    radius_max: float = 12.0
+    radius_max: float = 20.0
     threshold: float = 0.5
     fade: float = 0.25
+    mode: str = "line"
 
     def __post_init__(self) -> None:
+        if self.mode not in ("line", "cone"):
+            raise ValueError(f"StartCurriculum.mode must be 'line' or 'cone', got {self.mode!r}")
         check_number("StartCurriculum", "fraction", self.fraction, 0.0, 1.0)
         check_number("StartCurriculum", "radius_start", self.radius_start, 0.0, 100.0, lo_open=True)
         check_number("StartCurriculum", "radius_step", self.radius_step, 0.0, 100.0)
@@ -167,20 +176,32 @@ class _NearStarts:
             return None, cand, None, None
         r = self.radius
         k = cand.size
-        a = self.rng.uniform(-r, r, k)
-        b = self.rng.uniform(-0.25, 0.25, k) * np.abs(a)
-        dth = self.rng.uniform(-1.0, 1.0, k) * np.minimum(math.pi, 0.15 * np.abs(a))
         gx, gy, gc, gs = (env.goals_pose[cand, j] for j in range(4))
-        th = env.goal_theta[cand] + dth
-        states = np.column_stack(
-            [gx + a * gc - b * gs, gy + a * gs + b * gc, th, np.zeros(k), np.zeros(k)]
-        )
-        keep = np.hypot(a, b) > 0.2
-        cand, states, a, b, dth = cand[keep], states[keep], a[keep], b[keep], dth[keep]
+        gth = env.goal_theta[cand]
+        if self.spec.mode == "line":
+            sx, sy, sth = env.state[cand, 0], env.state[cand, 1], env.state[cand, 2]
+            length = np.hypot(sx - gx, sy - gy)
+            lam = np.minimum(1.0, self.rng.uniform(0.0, r, k) / np.maximum(length, 1e-9))
+            turn = np.mod(sth - gth + math.pi, 2 * math.pi) - math.pi
+            states = np.column_stack(
+                [gx + lam * (sx - gx), gy + lam * (sy - gy), gth + lam * turn,
+                 np.zeros(k), np.zeros(k)]
+            )  # fmt: skip
+            dist, dth = lam * length, lam * turn
+        else:
+            a = self.rng.uniform(-r, r, k)
+            b = self.rng.uniform(-0.25, 0.25, k) * np.abs(a)
+            dth = self.rng.uniform(-1.0, 1.0, k) * np.minimum(math.pi, 0.15 * np.abs(a))
+            states = np.column_stack(
+                [gx + a * gc - b * gs, gy + a * gs + b * gc, gth + dth, np.zeros(k), np.zeros(k)]
+            )
+            dist = np.hypot(a, b)
+        keep = dist > 0.2
+        cand, states, dist, dth = cand[keep], states[keep], dist[keep], dth[keep]
         obs, ok = env.restart(cand, states)
         moved = cand[ok]
         self.near[moved] = True
-        return obs, moved, np.hypot(a, b)[ok], dth[ok]
+        return obs, moved, dist[ok], dth[ok]
 
 
 @dataclass(frozen=True)
@@ -546,6 +567,7 @@ def train_lean_ppo(
         "config": _jsonable(asdict(cfg)),
         "validation_seeds": [int(val_seeds[0]), int(val_seeds[-1])] if val_seeds else [],
         "eval": rows,
+        "reward_scale": scaler.std if scaler is not None else 1.0,
         "best_success_rate": best,
         "final_success_rate": rows[-1]["success_rate"] if rows else math.nan,
         **(extra or {}),

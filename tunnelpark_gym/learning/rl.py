@@ -95,6 +95,9 @@ class RLConfig:
     difficulty_start: float | None = None
     curriculum_threshold: float = 0.6
     start_share: float = 0.0
+    start_radius: float = 0.5
+    start_threshold: float = 0.5
+    start_mode: str = "line"
     anchor: float = 0.0
     value_warmup: int = 0
     net_arch: tuple[int, ...] = (256, 256)
@@ -126,6 +129,9 @@ class RLConfig:
             check_number(own, name, getattr(self, name), lo=0.0)
         check_number(own, "curriculum_threshold", self.curriculum_threshold, 0.0, 1.0)
         check_number(own, "start_share", self.start_share, 0.0, 1.0)
+        check_number(own, "start_radius", self.start_radius, 0.0, 100.0, lo_open=True)
+        check_number(own, "start_threshold", self.start_threshold, 0.0, 1.0)
+        check_choice(own, "start_mode", self.start_mode, ("line", "cone"))
         if self.difficulty_start is not None:
             check_number(own, "difficulty_start", self.difficulty_start, 0.0, 1.0)
         object.__setattr__(self, "net_arch", tuple(self.net_arch))
@@ -445,7 +451,12 @@ def _train_lean(args: RLConfig, command: str, out: Path) -> dict[str, Any]:
         threads=args.threads,
         shaping=Shaping(scale=args.shaping),
         curriculum=Curriculum(start=args.difficulty_start, threshold=args.curriculum_threshold),
-        starts=StartCurriculum(fraction=args.start_share),
+        starts=StartCurriculum(
+            fraction=args.start_share,
+            radius_start=args.start_radius,
+            threshold=args.start_threshold,
+            mode=args.start_mode,
+        ),
     )
     seeds = data_seeds(args.seed, 980, args.eval_episodes)
     extra = {"init": args.init, "n_envs": args.n_envs, "her": False}
