@@ -5,12 +5,12 @@ episodes, with the evaluation table.
 
     python -m experiments.demo --out DIR [--overwrite] [--stage full|coarse] [--preset paper|tpcap]
         [--case Case1] [--family parallel perpendicular] [--episodes 3] [--seed 1000]
-        [--policy bc dagger] [--skip-episodes]
+        [--policy bc dagger rl rl_ft] [--skip-episodes]
 
 Writes ``DIR/case1.png`` (obstacles, start and goal, the coarse path coloured by gear, car
 footprints along the trajectory) and ``DIR/case1.csv`` (the trajectory) and prints the JSON
 summary of the plan; then runs the expert and each of ``--policy`` (the shipped ``bc`` and
-``dagger`` checkpoints by default; a missing one is skipped with a note) on ``--episodes``
+``dagger`` checkpoints and the RL ones, ``rl`` and ``rl_ft``, by default; a missing one is skipped with a note) on ``--episodes``
 seeded episodes of each ``--family`` and prints the evaluation table
 (:mod:`tunnelpark_gym.learning.evaluation`), also written to ``DIR/episodes.md`` with ``DIR/rates.png`` and
 ``DIR/trajectories_<family>.png``.
@@ -44,7 +44,10 @@ def main(argv=None) -> int:
     ap.add_argument("--episodes", type=int, default=3, help="episodes per family and policy")
     ap.add_argument("--seed", type=int, default=1000, help="episode i uses seed SEED + i")
     ap.add_argument(
-        "--policy", nargs="*", default=["bc", "dagger"], help="learned policies beside the expert"
+        "--policy",
+        nargs="*",
+        default=["bc", "dagger", "rl", "rl_ft"],
+        help="learned policies beside the expert",
     )
     ap.add_argument("--skip-episodes", action="store_true", help="only plan and draw the case")
     args = ap.parse_args(argv)

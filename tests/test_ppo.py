@@ -241,10 +241,12 @@ def _returns_to_go(model, family: str, seeds, gamma: float = 0.995):
     return vals[alive], ret[alive]
 
 
-@pytest.mark.parametrize("name", ["bc", "dagger", "rl", "rl_ft"])
+@pytest.mark.parametrize("name", ["bc", "dagger", "rl_ft"])
 def test_shipped_value_nets_are_trained(name):
     """A value net fitted to the policy's returns predicts them: its values correlate with the
-    shaped return-to-go of the policy's own episodes (an untrained head does not)."""
+    shaped return-to-go of the policy's own episodes (an untrained head does not). Not ``rl``:
+    from the env's own starts its episodes nearly all time out with like returns, so there is
+    little to correlate with (its critic is PPO's own, trained with it)."""
     from tunnelpark_gym.policies import SHIPPED, load_shipped
 
     if name not in SHIPPED:
@@ -276,3 +278,23 @@ def test_line_starts_lie_between_the_goal_and_the_scene_start():
     near.radius = 1e3  # past the scene's start: the start itself at most
     _, moved, d0, _ = near.restart(env, np.ones(16, bool), 1.0)
     assert (d0 <= np.hypot(*(start[moved, :2] - env.goals_pose[moved, :2]).T) + 1e-9).all()
+
+
+def test_training_scenes_never_come_from_evaluation_seeds(tmp_path, monkeypatch):
+    from tunnelpark_gym.learning.data import DATA_SEED_BASE, data_seeds, train_env_seed
+
+    seen = []
+    real = TunnelParkVectorEnv.reset
+
+    def reset(self, *, seed=None, options=None):
+        if self.num_envs == 4:  # the training cars (validation uses its own seeds)
+            seen.append(seed)
+        return real(self, seed=seed, options=options)
+
+    monkeypatch.setattr(TunnelParkVectorEnv, "reset", reset)
+    train_lean_ppo(_model(), _cfg(total_steps=64), ("parallel",), 0.5, tmp_path, seed=2,
+                   val_seeds=[5], progress=False)  # fmt: skip
+    assert seen == [train_env_seed(2)]
+    first = train_env_seed(2)
+    cars = set(range(first, first + 480_000))
+    assert first >= DATA_SEED_BASE and not cars & set(data_seeds(2, 980, 1000))

@@ -38,6 +38,7 @@ _WHERE: dict[str, str] = {
     "ENV_ID": "data",
     "DATA_SEED_BASE": "data",
     "data_seeds": "data",
+    "train_env_seed": "data",
     "mix_seed": "data",
     "Demonstrations": "data",
     "mirror_observations": "data",

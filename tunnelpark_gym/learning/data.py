@@ -57,6 +57,16 @@ def data_seeds(seed: int, stage: int, n: int) -> list[int]:
     return [base + i for i in range(n)]
 
 
+def train_env_seed(seed: int) -> int:
+    """The first env seed of RL run ``seed``'s training cars (car i: this + i, its later
+    episodes from that generator): ``DATA_SEED_BASE * (1 + seed) + 500_000``, so no training
+    scene is drawn from an evaluation seed (below ``DATA_SEED_BASE``) nor from the run's
+    validation seeds (stage 980+ of :func:`data_seeds`) for fewer than 480,000 cars."""
+    if seed < 0:
+        raise ValueError(f"train_env_seed needs seed >= 0, got {seed}")
+    return DATA_SEED_BASE * (1 + int(seed)) + 500_000
+
+
 def mix_seed(a: int, b: int) -> int:
     """One 32-bit seed from two (``np.random.SeedSequence([a, b])``)."""
     return int(np.random.SeedSequence([int(a), int(b)]).generate_state(1)[0])

@@ -268,6 +268,8 @@ register_policy("expert", lambda name: ExpertPolicy(name))
 register_policy("random", lambda name: RandomPolicy(name))
 register_policy("bc", _shipped)
 register_policy("dagger", _shipped)
+register_policy("rl", _shipped)
+register_policy("rl_ft", _shipped)
 
 
 def load_policy(spec: str) -> Policy:

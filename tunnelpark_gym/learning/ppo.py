@@ -45,6 +45,8 @@ import numpy as np
 
 from planners.validation import check_int, check_number
 
+from .data import train_env_seed
+
 __all__ = [
     "LeanPPOConfig",
     "Shaping",
@@ -390,7 +392,7 @@ def train_lean_ppo(
     train_d = difficulty if cur.start is None else min(cur.start, difficulty)
     limit = 600 if max_episode_steps is None else max_episode_steps
     env = TunnelParkVectorEnv(n, family=fams, difficulty=train_d, max_episode_steps=limit)
-    obs, info = env.reset(seed=seed)
+    obs, info = env.reset(seed=train_env_seed(seed))  # data seeds, never evaluation seeds
     shp = cfg.shaping
     phi = shp.potential(info["distance"], info["heading_error"], info["speed"])
     scaler = _RunningStd(n, cfg.gamma) if cfg.normalize_reward else None
@@ -512,6 +514,9 @@ def train_lean_ppo(
             if update % cfg.eval_every == 0 or update == cfg.updates:
                 row = _validate(policy, families, difficulty, env.difficulty, val_seeds, steps,
                                 elapsed)  # fmt: skip
+                if share > 0:  # the reverse curriculum's state, beside the validation
+                    row["start_radius"] = near.radius
+                    row["near_success"] = near.last_rate
                 rows.append(row)
                 _write_csv(out / "eval.csv", rows)
                 model.num_timesteps = steps

@@ -35,7 +35,7 @@ import numpy as np
 from planners.validation import check_choice, check_int, check_number
 from tunnelpark_gym import MAX_EPISODE_STEPS
 
-from .data import data_seeds
+from .data import data_seeds, train_env_seed
 from .model import load_ppo
 
 __all__ = [
@@ -328,7 +328,10 @@ def train(args: RLConfig, command: str) -> dict[str, Any]:
     env_id = ENV_GOAL if args.her else ENV_FLAT
     fams = tuple(args.family)
     limit = args.max_episode_steps
-    venv = make_vec_env(env_id, args.n_envs, fams, args.difficulty, args.vec, args.seed, limit)
+    # training scenes from data seeds (never the evaluation seeds below DATA_SEED_BASE)
+    venv = make_vec_env(
+        env_id, args.n_envs, fams, args.difficulty, args.vec, train_env_seed(args.seed), limit
+    )
     # evaluation always on the registered env (the step limit of the report)
     eval_env = make_vec_env(env_id, 1, fams, args.difficulty, "dummy", 0)
     if args.algo == "ppo":

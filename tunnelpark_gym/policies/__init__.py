@@ -1,7 +1,7 @@
 """Learned TunnelPark policies shipped with the package (trained from the planner expert).
 
-``bc.zip`` (behaviour cloning) and ``dagger.zip`` (DAgger) are vanilla stable-baselines3
-``PPO`` models of ``TunnelPark-v0`` (flat observations, normalised actions; the observation
+``bc.zip`` (behaviour cloning), ``dagger.zip`` (DAgger), ``rl.zip`` (PPO from scratch) and
+``rl_ft.zip`` (PPO fine-tuned from the DAgger policy) are vanilla stable-baselines3 ``PPO`` models of ``TunnelPark-v0`` (flat observations, normalised actions; the observation
 standardisation is folded into their first layers), so ``PPO.load(path)`` gives them back.
 Each has a JSON file beside it with the command and seed that produced it and its measured
 figures; ``README.md`` in this folder sums them up.
@@ -23,7 +23,7 @@ from typing import Any
 __all__ = ["SHIPPED", "shipped_path", "shipped_info", "load_shipped"]
 
 #: names of the shipped checkpoints
-SHIPPED = ("bc", "dagger")
+SHIPPED = ("bc", "dagger", "rl", "rl_ft")
 
 
 def _check(name: str) -> str:
@@ -33,7 +33,7 @@ def _check(name: str) -> str:
 
 
 def shipped_path(name: str) -> Path:
-    """The file of shipped policy ``name`` (``"bc"`` or ``"dagger"``)."""
+    """The file of shipped policy ``name`` (one of :data:`SHIPPED`)."""
     path = Path(str(resources.files(__name__) / f"{_check(name)}.zip"))
     if not path.is_file():
         raise FileNotFoundError(
