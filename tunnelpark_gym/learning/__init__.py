@@ -124,6 +124,7 @@ _WHERE: dict[str, str] = {
     # plots: the evaluation's pictures and videos
     "plot_rates": "plots",
     "plot_trajectories": "plots",
+    "plot_case_trajectories": "plots",
     "record_videos": "plots",
     # demos: expert demonstrations written as Minari datasets
     "DemoReport": "demos",

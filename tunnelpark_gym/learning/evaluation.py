@@ -503,14 +503,14 @@ def write_trajectories(
 ) -> list[Path]:
     """``trajectories_<family><suffix>.png`` for each family of ``results`` (each case set of
     ``cases`` too: its first cases); labels that are neither are skipped. Returns the paths."""
-    from .plots import plot_trajectories
+    from .plots import plot_case_trajectories, plot_trajectories
 
     by_label = {c.label: c for c in cases}
     written = []
     for fam in dict.fromkeys(r.family for r in results):
         path = out / f"trajectories_{_safe(fam)}{suffix}.png"
         if fam in by_label:
-            _plot_case_trajectories(path, by_label[fam], results, policies)
+            plot_case_trajectories(path, by_label[fam], results, policies)
         elif fam in EVAL_FAMILIES:
             plot_trajectories(path, fam, results, policies, difficulty)
         else:
@@ -522,46 +522,6 @@ def write_trajectories(
 
 def _safe(label: str) -> str:
     return "".join(c if c.isalnum() or c in "-_." else "_" for c in label)
-
-
-def _plot_case_trajectories(
-    path: Path, case_set: CaseSet, results: Sequence[EpisodeResult], policies: Sequence[Policy]
-) -> None:
-    """Each policy's path of P on the first cases of ``case_set`` (as
-    :func:`~tunnelpark_gym.learning.plots.plot_trajectories` for a family)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    from tunnelpark_gym.rendering import draw_scene
-
-    eps = [r for r in results if r.family == case_set.label and r.states is not None]
-    case_of = dict(zip(case_set.names(), case_set.cases, strict=True))
-    shown = [n for n in dict.fromkeys(r.scenario for r in eps) if n in case_of]
-    if not shown:
-        return
-    cols = min(len(shown), 2)
-    nrows = math.ceil(len(shown) / cols)
-    env = make_env(policies[0], None)
-    fig = Figure(figsize=(6.0 * cols, 6.9 * nrows))
-    FigureCanvasAgg(fig)
-    colours = ["#c0392b", "#1f5fbf", "#2e8b57", "#8e44ad", "#e0a020", "#17becf", "#7f7f7f"]
-    names = list(dict.fromkeys(r.policy for r in eps))
-    for k, name in enumerate(shown):
-        ax = fig.add_subplot(nrows, cols, k + 1)
-        env.reset(seed=0, options={"scenario": case_of[name]})
-        draw_scene(ax, env.unwrapped.scenario, env.unwrapped.vehicle)
-        for r in eps:
-            if r.scenario != name:
-                continue
-            c = colours[names.index(r.policy) % len(colours)]
-            st = r.states
-            ax.plot(st[:, 0], st[:, 1], color=c, lw=1.3, label=f"{r.policy} ({r.outcome})")
-            ax.plot(st[-1, 0], st[-1, 1], marker="x" if r.outcome != "success" else "o", color=c)
-        ax.set_title(f"{case_set.label}: {name}", fontsize=9)
-        ax.legend(loc="best", fontsize=7)
-    env.close()
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
 
 
 def prepare_out(out: Path | None, overwrite: bool) -> None:

@@ -95,21 +95,58 @@ def plot_trajectories(
     aspect = min(1.5, max(0.25, (y1 - y0) / (x1 - x0)))
     fig = Figure(figsize=(6.0 * cols, (6.0 * aspect + 0.9) * rows))
     FigureCanvasAgg(fig)
-    colours = ["#c0392b", "#1f5fbf", "#2e8b57", "#8e44ad", "#e0a020", "#17becf", "#7f7f7f"]
     names = list(dict.fromkeys(r.policy for r in eps))
     for k, seed in enumerate(seeds):
         ax = fig.add_subplot(rows, cols, k + 1)
         env.reset(seed=seed)
         draw_scene(ax, env.unwrapped.scenario, env.unwrapped.vehicle)
-        for r in eps:
-            if r.seed != seed:
-                continue
-            c = colours[names.index(r.policy) % len(colours)]
-            st = r.states
-            ax.plot(st[:, 0], st[:, 1], color=c, lw=1.3, label=f"{r.policy} ({r.outcome})")
-            ax.plot(st[-1, 0], st[-1, 1], marker="x" if r.outcome != "success" else "o", color=c)
+        _draw_paths(ax, [r for r in eps if r.seed == seed], names)
         ax.set_title(f"{family}, seed {seed}", fontsize=9)
-        ax.legend(loc="best", fontsize=7)
+    env.close()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+_PATH_COLOURS = ["#c0392b", "#1f5fbf", "#2e8b57", "#8e44ad", "#e0a020", "#17becf", "#7f7f7f"]
+
+
+def _draw_paths(ax, episodes: Sequence[EpisodeResult], names: list[str]) -> None:
+    """Each episode's path of P, coloured by policy, its end marked (o parked, x not)."""
+    for r in episodes:
+        c = _PATH_COLOURS[names.index(r.policy) % len(_PATH_COLOURS)]
+        st = r.states
+        ax.plot(st[:, 0], st[:, 1], color=c, lw=1.3, label=f"{r.policy} ({r.outcome})")
+        ax.plot(st[-1, 0], st[-1, 1], marker="x" if r.outcome != "success" else "o", color=c)
+    ax.legend(loc="best", fontsize=7)
+
+
+def plot_case_trajectories(path: Path, case_set, results, policies: Sequence[Policy]) -> None:
+    """Each policy's path of P on the cases of ``case_set`` (an evaluation ``CaseSet``), one
+    panel per case (as :func:`plot_trajectories` for a family)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from tunnelpark_gym.rendering import draw_scene
+
+    from .evaluation import make_env
+
+    eps = [r for r in results if r.family == case_set.label and r.states is not None]
+    case_of = dict(zip(case_set.names(), case_set.cases, strict=True))
+    shown = [n for n in dict.fromkeys(r.scenario for r in eps) if n in case_of]
+    if not shown:
+        return
+    cols = min(len(shown), 2)
+    nrows = math.ceil(len(shown) / cols)
+    env = make_env(policies[0], None)
+    fig = Figure(figsize=(6.0 * cols, 6.9 * nrows))
+    FigureCanvasAgg(fig)
+    names = list(dict.fromkeys(r.policy for r in eps))
+    for k, name in enumerate(shown):
+        ax = fig.add_subplot(nrows, cols, k + 1)
+        env.reset(seed=0, options={"scenario": case_of[name]})
+        draw_scene(ax, env.unwrapped.scenario, env.unwrapped.vehicle)
+        _draw_paths(ax, [r for r in eps if r.scenario == name], names)
+        ax.set_title(f"{case_set.label}: {name}", fontsize=9)
     env.close()
     fig.tight_layout()
     fig.savefig(path, dpi=110)
