@@ -179,16 +179,21 @@ def test_sigint_stops_the_pool_and_keeps_what_finished():
 
 # ---------------------------------------------------------------------------- demos: stop, resume
 def _wait_for_progress(proc: subprocess.Popen, done: int, total: int, timeout: float) -> str:
-    """Read the progress bar on stderr until ``done/total`` episodes are reported."""
+    """Read the progress bar on stderr until at least ``done`` of ``total`` episodes are
+    reported (the bar may jump over a count)."""
+    import re
+
     buf = ""
-    want = f" {done}/{total} "
+    pattern = re.compile(rf" (\d+)/{total} ")
     t0 = time.time()
     while time.time() - t0 < timeout:
         ch = proc.stderr.read(1)
         if not ch:
             break
         buf += ch
-        if want in buf.replace("|", " "):
+        if ch == " " and any(
+            done <= int(k) < total for k in pattern.findall(buf[-200:].replace("|", " "))
+        ):
             return buf
     raise AssertionError(f"no {done}/{total} progress within {timeout} s: {buf[-500:]}")
 
@@ -198,11 +203,11 @@ def test_generate_demos_stops_on_sigint_keeps_a_dataset_and_resumes(tmp_path):
 
     out = tmp_path / "d"
     cmd = [sys.executable, "-m", "experiments.generate_demos", "--family", "angled",
-           "--episodes", "5", "--seed", "10", "--difficulty", "0", "--out", str(out)]  # fmt: skip
+           "--episodes", "12", "--seed", "10", "--difficulty", "0", "--out", str(out)]  # fmt: skip
     proc = subprocess.Popen(cmd, cwd=ROOT, stderr=subprocess.PIPE, stdout=subprocess.PIPE,
                             text=True)  # fmt: skip
     try:
-        _wait_for_progress(proc, 2, 5, timeout=240)
+        _wait_for_progress(proc, 2, 12, timeout=240)
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=120)
     finally:
@@ -220,8 +225,8 @@ def test_generate_demos_stops_on_sigint_keeps_a_dataset_and_resumes(tmp_path):
     assert res.returncode == 0, res.stderr
     ds = load_demos(out)
     seeds = [int(m["seed"]) for m in ds.storage.get_episode_metadata(ds.episode_indices)]
-    assert seeds == [10, 11, 12, 13, 14] and set(first) <= set(seeds)
-    assert "kept 5 of 5" in res.stdout
+    assert seeds == list(range(10, 22)) and set(first) <= set(seeds)
+    assert "kept 12 of 12" in res.stdout
 
 
 def test_sigterm_writes_what_finished_with_one_line_and_no_traceback(tmp_path):
