@@ -7,6 +7,7 @@ import math
 import pytest
 
 from experiments import report
+from tunnelpark_gym.learning import tables
 
 
 @pytest.mark.parametrize("n", [1, 7, 100, 200])
@@ -14,7 +15,7 @@ from experiments import report
 def test_wilson_interval_holds_the_rate_and_matches_its_formula(n, k):
     for hits in {0, min(k, n), n - min(k, n), n}:
         p = hits / n
-        lo, hi = report._wilson(p, n)
+        lo, hi = tables._wilson(p, n)
         assert 0.0 <= lo <= hi <= 1.0
         assert lo <= p + 1e-12 and p - 1e-12 <= hi
         # the Wilson bounds solve |p - q| = z sqrt(q (1 - q) / n) for q

@@ -17,7 +17,9 @@ module             job
 ``labeller``     DAgger's labellers
 ``dagger``       DAgger
 ``rl``           the RL baselines (SB3 PPO / SAC / SAC + HER; ``train_rl``'s work)
-``ppo``          the lean PPO loop on the batched env: shaping, curricula, fine-tuning
+``ppo``          the lean PPO loop on the batched env, fine-tuning, batched validation
+``curricula``    its progress shaping, difficulty curriculum and near-goal starts
+``tables``       the comparison report's tables and charts
 ``config``       CLI options and TOML run settings
 =================  =========================================================================
 
@@ -157,10 +159,15 @@ _WHERE: dict[str, str] = {
     "plot_success_curve": "rl",
     # ppo: the lean PPO loop on the batched env
     "LeanPPOConfig": "ppo",
-    "Shaping": "ppo",
-    "Curriculum": "ppo",
-    "StartCurriculum": "ppo",
+    "Shaping": "curricula",
+    "Curriculum": "curricula",
+    "StartCurriculum": "curricula",
     "evaluate_batched": "ppo",
+    # tables: the comparison report's tables and charts
+    "wilson_interval": "tables",
+    "success_table": "tables",
+    "generalisation_table": "tables",
+    "plot_rl_curve": "tables",
     "train_lean_ppo": "ppo",
     # config: CLI options and TOML run settings
     "add_config_argument": "config",
