@@ -102,6 +102,15 @@ def test_an_episode_that_raises_is_reported(tmp_path):
     assert "a bug in this episode" in report["errors"]["10"]
 
 
+def test_a_relative_out_folder_is_written(tmp_path, monkeypatch):
+    # minari 0.5.4 doubled a relative staging path when it sized the file it had written
+    monkeypatch.chdir(tmp_path)
+    report = generate("angled", 1, 10, os.path.join("rel", "d"), workers=1, difficulty=0.0)
+    assert report["kept"] == 1
+    assert load_demos(tmp_path / "rel" / "d").total_episodes == 1
+    assert not any(p.name.startswith(".demos-") for p in (tmp_path / "rel").iterdir())
+
+
 def test_bad_input(tmp_path, capsys):
     with pytest.raises(ValueError, match="unknown scenario family 'diagonal'"):
         generate("diagonal", 1, 0, tmp_path / "x")

@@ -461,7 +461,8 @@ def _write_dataset(out, buffers, family, difficulty, noise, seeds, keep_outcomes
         f"infos: plan_status codes {PLAN_STATUS_CODES}; expert_decision indexes {list(DECISIONS)}."
     )
     parent = out.parent if out.parent.exists() else None
-    staging = Path(tempfile.mkdtemp(prefix=".demos-", dir=parent))
+    # absolute: minari 0.5.4 joins a relative data path onto itself when it sizes the file
+    staging = Path(tempfile.mkdtemp(prefix=".demos-", dir=parent)).resolve()
     try:
         dataset_id = f"tunnelpark/{family}-expert-v0"
         with _minari_root(staging), warnings.catch_warnings():
