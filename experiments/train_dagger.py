@@ -7,7 +7,8 @@ what each round does and writes).
         [--noise SIGMA]
         [--beta0 B --beta-decay D] [--epochs E --epochs-per-round E2] [--from-scratch]
         [--workers K] [--ray ADDRESS] [--max-episode-steps 300] [--label-budget 60]
-        [--difficulty 0.5] [--eval-episodes N] [--labels expert|follow|replan|restart]
+        [--difficulty 0.5] [--rollout-difficulties D [D ...]] [--family-weights weakest]
+        [--init-fit] [--eval-episodes N] [--labels expert|follow|replan|restart]
         [--plan-margins M [M ...]] [--speed-cap V] [--coarse-margins]
         [--overwrite] [--config FILE] [BC and network options of train_bc]
 
@@ -68,7 +69,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--init-model", default=None,
         help="a train_bc / train_dagger model already trained on --init-dataset: round 0 is "
-        "that model (no first fit); the rounds warm-start from it",
+        "that model (no first fit unless --init-fit); the rounds warm-start from it",
     )  # fmt: skip
     p.add_argument("--init-episodes", type=int, default=d.init_episodes, help="per family")
     p.add_argument("--noise", type=float, default=d.noise, help="DART noise in round 0")
@@ -77,7 +78,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--epochs", type=int, default=d.epochs, help="round 0 (and --from-scratch)")
     p.add_argument("--epochs-per-round", type=int, default=d.epochs_per_round)
     p.add_argument("--from-scratch", action="store_true", help="retrain a fresh net every round")
-    p.add_argument("--difficulty", type=float, default=d.difficulty)
+    p.add_argument("--difficulty", type=float, default=d.difficulty,
+                   help="scenario difficulty of the rollouts and the validation")
+    p.add_argument(
+        "--rollout-difficulties", type=float, nargs="+", default=None, metavar="D",
+        help="the rounds' rollouts take these difficulties in turn (validation stays at "
+        "--difficulty)",
+    )  # fmt: skip
+    p.add_argument(
+        "--family-weights", choices=["equal", "weakest"], default=d.family_weights,
+        help="'weakest': share the round's rollouts (episodes-per-round x families) by each "
+        "family's last measured failure rate (its validation with --eval-episodes)",
+    )  # fmt: skip
+    p.add_argument(
+        "--init-fit", action="store_true",
+        help="with --init-model: still fit it on --init-dataset in round 0 (--epochs, "
+        "warm-started), e.g. a two-family policy on demonstrations of more families",
+    )  # fmt: skip
     p.add_argument("--workers", type=int, default=None, help="workers (default 2; Ray: every CPU)")
     p.add_argument("--ray", metavar="ADDRESS", help="collect on Ray ('local' starts one here)")
     p.add_argument(
@@ -130,6 +147,9 @@ def main(argv: list[str] | None = None) -> int:
             epochs_per_round=args.epochs_per_round,
             from_scratch=args.from_scratch,
             difficulty=args.difficulty,
+            difficulties=tuple(args.rollout_difficulties or ()),
+            family_weights=args.family_weights,
+            init_fit=args.init_fit,
             eval_episodes=args.eval_episodes,
             max_episode_steps=args.max_episode_steps,
             label_budget=args.label_budget,

@@ -507,6 +507,75 @@ def test_dagger_aggregates_expert_labels_not_learner_actions(tmp_path):
     assert min(seeds) >= L.DATA_SEED_BASE and len(seeds) == 12
 
 
+def test_family_shares_follow_the_failures_and_add_up():
+    from tunnelpark_gym.learning.dagger import family_shares
+
+    fams = ("parallel", "angled", "lot")
+    n = family_shares({"parallel": 0.0, "angled": 0.3, "lot": 0.6}, fams, 30)
+    assert sum(n.values()) == 30 and n["lot"] > n["angled"] > n["parallel"] >= 1
+    assert n == {"parallel": 2, "angled": 9, "lot": 19}  # weights 0.075 : 0.3 : 0.6 of 30
+    # a family without a figure weighs as the mean; nothing measured: equal shares
+    assert family_shares({"parallel": 0.2}, fams, 9) == {"parallel": 3, "angled": 3, "lot": 3}
+    assert family_shares({}, fams, 7) == {"parallel": 3, "angled": 2, "lot": 2}
+    assert sum(family_shares({"parallel": 1.0, "angled": 0.0, "lot": 0.0}, fams, 3).values()) == 3
+
+
+def test_dagger_warm_fits_the_init_model_and_shares_rollouts_by_failure(minari_dir, tmp_path):
+    """--init-fit trains the given model in round 0; --family-weights weakest gives the next
+    round's rollouts to the families the last validation failed; --rollout-difficulties are
+    taken in turn."""
+    from stable_baselines3 import PPO
+
+    from tunnelpark_gym.learning.bc import fit
+    from tunnelpark_gym.learning.dagger import DaggerConfig, run_dagger
+
+    demos, _ = L.load_minari(minari_dir, success_only=False)
+    env = gym.make(ENV_ID)
+    bc = L.BCConfig(epochs=1, batch_size=32, val_fraction=0.2, seed=3)
+    model, norm, *_ = fit(demos, env.observation_space, L.PolicySpec((16,)), bc, False)
+    path = L.export_ppo(model, norm, tmp_path / "bc", {})
+    cfg = DaggerConfig(
+        families=("parallel", "perpendicular"), rounds=1, episodes_per_round=3, beta0=0.0,
+        epochs=1, epochs_per_round=1, seed=5, bc=bc, policy=L.PolicySpec((16,)),
+        init_fit=True, family_weights="weakest", difficulties=(0.1, 0.9), eval_episodes=1,
+    )  # fmt: skip
+    seen = []
+
+    def fake_eval(model_path, family, seeds):  # round 0 fails perpendicular only
+        return 1.0 if family == "parallel" else 0.0
+
+    class Spy(L.Collector):
+        def run(self, tasks, *a, **k):
+            seen.extend(tasks)
+            return super().run(tasks, *a, **k)
+
+    out = tmp_path / "d"
+    with Spy(1, SHORT, stub_factory) as col:
+        stats = run_dagger(cfg, out, col, demos, evaluate_fn=fake_eval, progress=False,
+                           init_model=L.load_for_training(path))  # fmt: skip
+    meta0 = json.loads((out / "round_00.json").read_text())
+    assert meta0["trained_this_round"] is True and meta0["history"]["train_loss"]
+    # the standardisation was refitted to the data (the given model's was fitted on a subset)
+    assert not np.allclose(meta0["normalizer"]["mean"], json.loads(
+        path.with_suffix(".json").read_text())["normalizer"]["mean"])
+    a0, _ = PPO.load(out / "round_00.zip").predict(demos.observations, deterministic=True)
+    ag, _ = PPO.load(path).predict(demos.observations, deterministic=True)
+    assert np.abs(a0 - ag).max() > 1e-4  # round 0 moved the given weights
+    fams = [s.family for _, s in seen]
+    assert stats[1].episodes_per_family == {"parallel": 1, "perpendicular": 5}
+    assert fams.count("parallel") == 1 and fams.count("perpendicular") == 5
+    perp = [s.difficulty for _, s in seen if s.family == "perpendicular"]
+    assert perp == [0.1, 0.9, 0.1, 0.9, 0.1]
+    with open(out / "rounds.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert rows[1]["episodes_perpendicular"] == "5"
+    assert float(rows[1]["episodes_per_minute"]) > 0
+    with pytest.raises(ValueError, match="family_weights"):
+        DaggerConfig(family_weights="random")
+    with pytest.raises(ValueError, match="difficulties"):
+        DaggerConfig(difficulties=(0.5, 1.5))
+
+
 def test_dagger_cli_validates(tmp_path):
     from experiments import train_dagger
 

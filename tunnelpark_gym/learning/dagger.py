@@ -50,7 +50,15 @@ from planners.validation import check_choice, check_int, check_number, check_typ
 
 from .bc import BCConfig, BCHistory, action_mse, plot_curves, seed_everything, train_bc
 from .data import ENV_ID, Demonstrations, data_seeds, with_mirror
-from .model import ObsNormalizer, PolicySpec, attach_normalizer, export_ppo, make_ppo
+from .model import (
+    ObsNormalizer,
+    PolicySpec,
+    attach_normalizer,
+    export_ppo,
+    fold_normalizer,
+    make_ppo,
+    unfold_normalizer,
+)
 from .rollout import Collector, EpisodeRecord, RolloutSettings, records_to_demos
 from .workers import Interrupted
 
@@ -59,12 +67,42 @@ __all__ = [
     "RoundStats",
     "DaggerInterrupted",
     "LABELLER_NAMES",
+    "FAMILY_WEIGHTS",
+    "family_shares",
     "run_dagger",
     "plot_success",
 ]
 
 #: the labellers DAgger can use (:data:`tunnelpark_gym.learning.labeller.LABELLERS`)
 LABELLER_NAMES = ("expert", "follow", "replan", "restart")
+
+#: how a round shares its rollouts between the families (:attr:`DaggerConfig.family_weights`)
+FAMILY_WEIGHTS = ("equal", "weakest")
+
+
+def family_shares(failure: dict[str, float], families, total: int, floor: float = 0.25) -> dict:
+    """Episodes per family for one round of ``total`` rollouts, in proportion to each family's
+    ``failure`` rate (1 - success), each family's weight at least ``floor`` times the mean
+    (so a family that looks solved is still watched); a family without a figure (NaN or
+    missing) weighs as the mean. The counts add up to ``total``, each at least 1 where
+    ``total >= len(families)``."""
+    fams = list(families)
+    rates = [failure.get(f, math.nan) for f in fams]
+    known = [r for r in rates if math.isfinite(r)]
+    mean = float(np.mean(known)) if known and np.mean(known) > 0 else 1.0
+    w = np.array([r if math.isfinite(r) else mean for r in rates], dtype=float)
+    w = np.maximum(w, floor * max(mean, 1e-9))
+    raw = total * w / w.sum()
+    n = np.floor(raw).astype(int)
+    if total >= len(fams):
+        n = np.maximum(n, 1)
+    while n.sum() > total:  # the floor of 1 can overshoot: take from the largest
+        n[int(np.argmax(n))] -= 1
+    for i in np.argsort(-(raw - np.floor(raw))):  # largest remainders first
+        if n.sum() >= total:
+            break
+        n[i] += 1
+    return {f: int(k) for f, k in zip(fams, n, strict=True)}
 
 
 class DaggerInterrupted(Interrupted):
@@ -104,7 +142,14 @@ class DaggerConfig:
     ``speed_cap`` its plans' speed limit (:attr:`~tunnelpark_gym.expert.ExpertConfig.speed_cap`,
     m/s, 0: the car's v_max; use the demonstrations' own), ``coarse_margins`` whether its search
     grows the car by the plan margin too (:attr:`~tunnelpark_gym.expert.ExpertConfig.
-    coarse_margins`; use the demonstrations' own)."""
+    coarse_margins`; use the demonstrations' own). ``init_fit``: with an initial model, round 0
+    still fits it (warm-started, ``epochs``) on the initial data, e.g. a policy of two families
+    on the demonstrations of five; its input standardisation is refitted to that data first
+    (the first layers re-scaled so that it acts as before). ``difficulties``: the rounds' rollouts take these in turn
+    (empty: ``difficulty``; validation stays at ``difficulty``). ``family_weights``
+    (:data:`FAMILY_WEIGHTS`): ``"equal"`` gives every family ``episodes_per_round`` rollouts,
+    ``"weakest"`` shares the same total by the last measured failure rate of each family
+    (:func:`family_shares`), so the labelling budget goes where the learner fails."""
 
     families: tuple[str, ...] = ("parallel", "perpendicular")
     rounds: int = 6
@@ -127,6 +172,9 @@ class DaggerConfig:
     plan_margins: tuple[float, ...] = (0.0,)
     speed_cap: float = 0.0
     coarse_margins: bool = False
+    init_fit: bool = False
+    difficulties: tuple[float, ...] = ()
+    family_weights: str = "equal"
 
     def __post_init__(self) -> None:
         from tunnelpark_gym.scenarios import FAMILIES
@@ -166,6 +214,12 @@ class DaggerConfig:
             check_number(own, name, getattr(self, name), lo, hi)
         check_choice(own, "labels", self.labels, LABELLER_NAMES)
         check_type(own, "from_scratch", self.from_scratch, bool)
+        check_type(own, "init_fit", self.init_fit, bool)
+        check_choice(own, "family_weights", self.family_weights, FAMILY_WEIGHTS)
+        diffs = tuple(self.difficulties)
+        for d in diffs:
+            check_number(own, "difficulties[i]", d, 0.0, 1.0)
+        object.__setattr__(self, "difficulties", tuple(float(d) for d in diffs))
         from tunnelpark_gym.expert import ExpertConfig
 
         try:  # the expert's own checks (margins: a non-empty sequence of finite numbers >= 0)
@@ -189,6 +243,11 @@ class DaggerConfig:
             "speed_cap": self.speed_cap,
             "coarse_margins": self.coarse_margins,
         }
+
+    def rollout_difficulty(self, j: int) -> float:
+        """The difficulty of a round's ``j``-th episode of a family: ``difficulties`` in turn
+        (empty: ``difficulty``)."""
+        return self.difficulties[j % len(self.difficulties)] if self.difficulties else self.difficulty
 
     def beta(self, round_: int) -> float:
         """The expert's share of executed actions in round ``round_`` >= 1."""
@@ -225,6 +284,7 @@ class RoundStats:
     eval_success: dict[str, float] = field(default_factory=dict)
     model: str = ""
     label_counts: dict[str, int] = field(default_factory=dict)  # labels of each kind, summed
+    episodes_per_family: dict[str, int] = field(default_factory=dict)  # this round's rollouts
 
 
 def _family_rates(records: Sequence[EpisodeRecord], families) -> tuple[dict, dict]:
@@ -311,9 +371,14 @@ def _run(config, out, collector, init_data, evaluate_fn, progress, command, init
                 f"init_model acts on observations of shape {model.observation_space.shape}, "
                 f"the env gives {obs_space.shape}"
             )
+        if config.init_fit:  # standardise for the new data; the policy's function is kept
+            fold_normalizer(model.policy, normalizer)
+            normalizer = _fit_normalizer(data, config.bc.mirror)
+            unfold_normalizer(model.policy, normalizer)
         model_path = _fit_round(
-            model, normalizer, data, bc0, st0, out, config, progress, command, fit=False
-        )
+            model, normalizer, data, bc0, st0, out, config, progress, command,
+            fit=config.init_fit,
+        )  # fmt: skip
     if evaluate_fn is not None:
         st0.eval_success = _evaluate(evaluate_fn, model_path, config)
     data.save(out / "data.npz")  # a stop later loses at most the round under way
@@ -324,10 +389,15 @@ def _run(config, out, collector, init_data, evaluate_fn, progress, command, init
         beta = config.beta(r)
         st = RoundStats(r, beta)
         t1 = time.perf_counter()
+        st.episodes_per_family = _round_shares(config, stats)
         tasks = []
         for k, fam in enumerate(config.families):
-            s = RolloutSettings(fam, config.difficulty, beta=beta, label_budget=config.label_budget)
-            tasks += [(seed, s) for seed in config.round_seeds(r, k, config.episodes_per_round)]
+            seeds = config.round_seeds(r, k, st.episodes_per_family[fam])
+            for j, seed in enumerate(seeds):
+                s = RolloutSettings(
+                    fam, config.rollout_difficulty(j), beta=beta, label_budget=config.label_budget
+                )
+                tasks.append((seed, s))
         try:
             recs = collector.run(
                 tasks, model_path, rng_seed=config.seed + 7919 * r, progress=progress,
@@ -362,6 +432,19 @@ def _run(config, out, collector, init_data, evaluate_fn, progress, command, init
     (out / "final.json").write_text(json.dumps(final_meta, indent=2) + "\n")
     plot_success(stats, config, out / "success_per_round.png")
     return stats
+
+
+def _round_shares(config: DaggerConfig, stats: Sequence[RoundStats]) -> dict[str, int]:
+    """Rollouts per family of the next round: equal, or by the last failure rates measured
+    (the last round's validation where it was evaluated, else its rollouts' success)."""
+    fams = config.families
+    if config.family_weights == "equal" or not stats:
+        return {f: config.episodes_per_round for f in fams}
+    last = stats[-1]
+    success = last.eval_success or last.rollout_success
+    failure = {f: 1.0 - success[f] for f in fams if f in success}
+    shares = family_shares(failure, fams, config.episodes_per_round * len(fams))
+    return {f: min(n, 1000) for f, n in shares.items()}  # data_seeds' stage size
 
 
 def _fit_normalizer(data: Demonstrations, mirror: bool) -> ObsNormalizer:
@@ -453,7 +536,8 @@ def _write_summary(out: Path, stats: Sequence[RoundStats], config: DaggerConfig,
         w = csv.writer(fh)
         head = list(_CSV_FIELDS)
         head += [f"rollout_success_{f}" for f in fams] + [f"rollout_collision_{f}" for f in fams]
-        head += [f"eval_success_{f}" for f in fams]
+        head += [f"eval_success_{f}" for f in fams] + [f"episodes_{f}" for f in fams]
+        head += ["episodes_per_minute", "label_seconds_per_episode"]
         kinds = sorted({k for s in stats for k in s.label_counts})
         head += [f"labels_{k}" for k in kinds]
         w.writerow(head)
@@ -462,6 +546,13 @@ def _write_summary(out: Path, stats: Sequence[RoundStats], config: DaggerConfig,
             row += [s.rollout_success.get(f, math.nan) for f in fams]
             row += [s.rollout_collision.get(f, math.nan) for f in fams]
             row += [s.eval_success.get(f, math.nan) for f in fams]
+            row += [s.episodes_per_family.get(f, 0) for f in fams]
+            rollouts = s.round >= 1 or not s.episodes_per_family
+            row += [
+                60.0 * s.episodes / s.collect_seconds if s.collect_seconds > 0 and rollouts
+                else math.nan,
+                s.label_seconds / s.episodes if s.episodes and s.label_seconds else math.nan,
+            ]  # fmt: skip
             row += [s.label_counts.get(k, 0) for k in kinds]
             w.writerow(row)
     summary = {
