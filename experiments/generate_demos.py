@@ -3,7 +3,8 @@
 
     python -m experiments.generate_demos --family F --episodes N --seed S --out DIR
         [--workers K] [--ray ADDRESS] [--difficulty 0.5] [--noise SIGMA] [--keep-failed]
-        [--plan-margins M [M ...]] [--speed-cap V] [--coarse-margins] [--overwrite]
+        [--plan-margins M [M ...]] [--speed-cap V] [--coarse-margins] [--episode-timeout 300]
+        [--overwrite]
         [--resume] [--config FILE] [--no-progress]
 
 Episode i is the expert in ``gym.make("TunnelPark-v0", family=F, difficulty=D)`` reset with
@@ -71,6 +72,11 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     add_expert_arguments(ap, "the expert's")
     ap.add_argument("--keep-failed", action="store_true", help="also keep collisions and time-outs")
+    ap.add_argument(
+        "--episode-timeout", type=float, default=300.0, metavar="S",
+        help="with workers: an episode running longer than S seconds is stopped (its worker "
+        "killed) and rejected as an error",
+    )  # fmt: skip
     ap.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     ap.add_argument(
         "--resume", action="store_true",
@@ -141,6 +147,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 expert_config=expert_config(args),
                 command=command,
                 resume=args.resume,
+                episode_timeout=args.episode_timeout,
             )
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)

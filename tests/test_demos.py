@@ -19,6 +19,13 @@ def _die_on_seed_11(seed):
         os._exit(3)  # the worker process dies without a word
 
 
+def _hang_on_seed_11(seed):
+    if seed == 11:
+        import time
+
+        time.sleep(3600)  # an expert that stops answering
+
+
 def _raise_on_seed_10(seed):
     if seed == 10:
         raise RuntimeError("a bug in this episode")
@@ -92,6 +99,17 @@ def test_workers_give_the_same_episodes_and_a_crash_loses_only_itself(dataset, t
     assert sorted(b) == [10, 12]
     assert np.array_equal(a[10].observations, b[10].observations)
     assert np.array_equal(a[10].actions, b[10].actions)
+
+
+def test_a_hung_episode_is_stopped_and_rejected_while_the_others_are_kept(tmp_path):
+    report = generate(
+        "angled", 3, 10, tmp_path / "d", workers=2, difficulty=0.0, crash_hook=_hang_on_seed_11,
+        episode_timeout=8.0,
+    )  # fmt: skip
+    assert report["kept"] == 2 and report["rejected_seeds"] == {"11": "error"}
+    assert "timed out" in report["errors"]["11"]
+    assert main(["--family", "angled", "--episodes", "1", "--episode-timeout", "0",
+                 "--workers", "2", "--out", str(tmp_path / "z")]) == 2  # fmt: skip
 
 
 def test_an_episode_that_raises_is_reported(tmp_path):

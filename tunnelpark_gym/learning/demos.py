@@ -288,6 +288,7 @@ def generate(
     command: str = "",
     crash_hook=None,
     resume: bool = False,
+    episode_timeout: float | None = 300.0,
 ) -> DemoReport:
     """Run the expert on seeds ``seed .. seed + episodes - 1`` and write the dataset to ``out``.
 
@@ -295,7 +296,10 @@ def generate(
     ``"local"`` starts Ray here) Ray actors (None: every CPU of the cluster).
     ``crash_hook(seed)`` (tests) runs in the worker before an episode. ``noise``: std of the
     Gaussian noise on the executed actions (normalised units). ``resume``: continue the
-    interrupted run in ``out`` (module docstring). Raises ``ValueError`` for bad arguments
+    interrupted run in ``out`` (module docstring). ``episode_timeout`` (s; None: none): with
+    worker processes or Ray, an episode still running after that long has its worker killed
+    and is rejected as an error (an expert that stops answering costs one episode, not the
+    run). Raises ``ValueError`` for bad arguments
     (an unknown family, a noise outside [0, 2], an existing ``out`` without ``overwrite`` or
     ``resume``) and when no episode can be kept; :class:`DemosInterrupted` after writing
     what finished when SIGINT / SIGTERM stop the run.
@@ -333,6 +337,7 @@ def generate(
         workers,
         "ray" if ray is not None else "local",
         ray,
+        task_timeout=episode_timeout,
     )
     t_call = time.perf_counter()
     keep_outcomes = ("success", "collision", "timeout") if keep_failed else ("success",)
