@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._numeric import unique
 from .datatypes import Scenario, Trajectory
 from .vehicle import VehicleParams
 
@@ -448,7 +449,7 @@ def verify_trajectory(
     # from a first-pass one is at least that one's minus j * max_step. Only the samples whose
     # bound does not rule them out (as the minimum, or as a collision) are checked; the
     # result is the one of checking every sample.
-    coarse = np.unique(np.append(np.arange(0, n, _VERIFY_STRIDE), n - 1))
+    coarse = unique(np.append(np.arange(0, n, _VERIFY_STRIDE), n - 1))
     c_clear, c_hit = omap.rects_clearance_and_collide(poses[coarse], box)
     clear = np.full(n, np.inf)
     hit = np.zeros(n, dtype=bool)

@@ -16,6 +16,8 @@ import time
 
 import numpy as np
 
+from .._numeric import unique
+
 __all__ = ["SCIPY_IMPORT_SECONDS", "distance_transform", "grid_distances"]
 
 # A process computes transforms here, without importing scipy, until they would have cost it
@@ -192,7 +194,7 @@ def grid_distances(free: np.ndarray, source: tuple[int, int], step: float) -> np
             break
         cd = np.concatenate(cand_d)
         np.minimum.at(dist, ci, cd)
-        front = np.unique(ci)
+        front = unique(ci)
     return dist.reshape(ny + 2, w)[1:-1, 1:-1].copy()
 
 

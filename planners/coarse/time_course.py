@@ -31,6 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._numeric import unique
 from ..datatypes import Trajectory
 from ..vehicle import VehicleParams
 from .path import CoarsePath
@@ -295,7 +296,7 @@ class TimeCourse:
         h = 0.5 * ramp
         # the held steer on [s_k, s_{k+1}), with p0 on [0, h) and p1 on (s_end - h, s_end]:
         # then the average over [s - h, s + h] equals p0 at s = 0 and p1 at s = s_end.
-        knots = np.unique(np.concatenate([ps, [min(h, s_end), max(s_end - h, 0.0)]]))
+        knots = unique(np.concatenate([ps, [min(h, s_end), max(s_end - h, 0.0)]]))
         mid = 0.5 * (knots[:-1] + knots[1:])
         k = np.clip(np.searchsorted(ps, mid, side="right") - 1, 0, len(ps) - 2)
         val = hold[k]
@@ -310,7 +311,7 @@ class TimeCourse:
         grid = np.concatenate(
             [knots - h, knots + h, knots, np.linspace(0.0, s_end, int(s_end / grid_step) + 2)]
         )
-        grid = np.unique(np.clip(grid, 0.0, s_end))  # the linspace keeps every gap <= grid_step
+        grid = unique(np.clip(grid, 0.0, s_end))  # the linspace keeps every gap <= grid_step
         grid = grid[np.concatenate([[True], np.diff(grid) > 1e-9])]
         grid[-1] = s_end
         phi = (cum(grid + h) - cum(grid - h)) / ramp
@@ -323,7 +324,7 @@ class TimeCourse:
             g, ph = self._grid, self._phi_grid
             lo = np.searchsorted(g, s_a - 1e-9)
             hi = np.searchsorted(g, s_b + 1e-9, side="right")
-            x = np.unique(np.concatenate([[s_a], g[lo:hi], [s_b]]))
+            x = unique(np.concatenate([[s_a], g[lo:hi], [s_b]]))
             x = x[(x >= s_a) & (x <= s_b)]
             phi = np.interp(x, g, ph)
             slope = np.abs(np.diff(phi)) / np.diff(x)
@@ -407,7 +408,7 @@ class TimeCourse:
         s = [self.path.s]
         for p in self.profiles:
             s.append(p.s0 + p.breakpoints)
-        s = np.unique(np.concatenate(s))
+        s = unique(np.concatenate(s))
         t = self.time_at(s)
         keep = np.concatenate([[True], np.diff(t) > 1e-9])
         s, t = s[keep], t[keep]

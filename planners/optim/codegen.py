@@ -18,11 +18,7 @@ machine (:func:`compiler_available` says which).
 
 from __future__ import annotations
 
-import hashlib
 import os
-import shutil
-import subprocess
-import tempfile
 import time
 from pathlib import Path
 
@@ -37,6 +33,7 @@ __all__ = [
     "compiler",
     "compiler_available",
     "library_key",
+    "has_libraries",
     "cached_library",
     "compile_library",
 ]
@@ -57,6 +54,8 @@ def cache_dir() -> Path:
 
 def compiler() -> str | None:
     """The C compiler used (``$CC`` or ``cc``), or None when there is none on the PATH."""
+    import shutil  # (here: a plan that loads no library imports none of these)
+
     return shutil.which(os.environ.get("CC", "cc"))
 
 
@@ -66,6 +65,8 @@ def compiler_available() -> bool:
 
 def library_key(oracle: ca.Function, solver: str, flags: tuple[str, ...] = COMPILE_FLAGS) -> str:
     """A hash naming the library of one NLP: the oracle's definition, solver, CasADi, flags."""
+    import hashlib
+
     h = hashlib.sha256()
     h.update(oracle.serialize().encode())
     h.update(f"|{solver}|{ca.__version__}|{' '.join(flags)}".encode())
@@ -74,6 +75,17 @@ def library_key(oracle: ca.Function, solver: str, flags: tuple[str, ...] = COMPI
 
 def _library_path(key: str, directory: Path | None = None) -> Path:
     return (cache_dir() if directory is None else Path(directory)) / f"nlp_{key}.so"
+
+
+def has_libraries(directory: Path | None = None) -> bool:
+    """Whether the cache folder holds any compiled library at all. Cheap (one folder listing),
+    unlike :func:`library_key` (which serialises the whole NLP: ~10 ms at N_fe = 60), so a
+    machine that never compiled skips the key."""
+    folder = cache_dir() if directory is None else Path(directory)
+    try:
+        return any(folder.glob("nlp_*.so"))
+    except OSError:
+        return False
 
 
 def cached_library(key: str, directory: Path | None = None) -> Path | None:
@@ -95,6 +107,9 @@ def compile_library(
     atomic rename). Returns the library's path. Raises ``RuntimeError`` when there is no
     compiler or compilation fails; the caller keeps the uncompiled solver then.
     """
+    import subprocess
+    import tempfile
+
     cc = compiler()
     if cc is None:
         raise RuntimeError("no C compiler found (set $CC or install cc)")

@@ -232,8 +232,35 @@ class StageProblem:
             self._path_mask[self.path_slice(k)] = True
 
         # ------------------------------------------------------------ solver
-        nlp = {"x": w, "f": J, "g": g, "p": p}
+        self._nlp = {"x": w, "f": J, "g": g, "p": p}
         self._oracle = ca.Function("nlp", [w, p], [J, g], ["x", "p"], ["f", "g"])
+        self._setup_solver(settings)
+        self.build_time = time.perf_counter() - t0
+
+    def with_settings(self, settings: SolverSettings) -> StageProblem:
+        """The same NLP with other solver settings: the expression graph, the oracle and the
+        layout are shared with this instance, only the solver is built (the same solver a
+        fresh :class:`StageProblem` of this structure with ``settings`` would build)."""
+        t0 = time.perf_counter()
+        twin = object.__new__(StageProblem)
+        twin.__dict__.update({k: v for k, v in self.__dict__.items() if k in self._SHARED})
+        twin._setup_solver(settings)
+        twin.build_time = time.perf_counter() - t0
+        return twin
+
+    #: what :meth:`with_settings` shares (everything but the solver and its settings)
+    _SHARED = frozenset(
+        "n n_aux n_aux_last n_path n_path_last n_path_first n_stage_param n_glob_param nw ng np "
+        "_nx_list _nu_list _ng_list _w_off _state_idx _ctrl_idx _aux_idx _g_off _path_mask "
+        "_nlp _oracle".split()
+    )
+
+    def _setup_solver(self, settings: SolverSettings) -> None:
+        """The solver options of ``settings`` and, unless compiled code replaces it, the
+        solver over the expression graph."""
+        self.settings = settings
+        n = self.n
+        nx_list, nu_list, ng_list = self._nx_list, self._nu_list, self._ng_list
         opts: dict[str, Any] = {"print_time": False, "error_on_fail": False}
         if settings.jit:
             opts.update(
@@ -276,7 +303,6 @@ class StageProblem:
                 ),
             }
         self._opts = opts
-        self._nlp = nlp
         self._sx_solver: ca.Function | None = None
         self.solver: ca.Function | None = None
         self.compiled = False
@@ -289,7 +315,6 @@ class StageProblem:
             or not self.use_compiled(compile=settings.codegen == "compile")
         ):
             self.solver = self._graph_solver()
-        self.build_time = time.perf_counter() - t0
 
     def _graph_solver(self) -> ca.Function:
         """The solver over the NLP's expression graph (built on first use)."""
@@ -309,6 +334,9 @@ class StageProblem:
         if self.compiled:
             return True
         try:
+            if not compile and not codegen.has_libraries(directory):
+                self.codegen_message = "no compiled library in the cache"
+                return False
             key = self.library_key()
             lib = codegen.cached_library(key, directory)
             if lib is None and compile:

@@ -17,13 +17,16 @@ exact-footprint form. Each slot holds the four half-planes of one oriented box
 The rows reach the OCP linear in ``(x, y, cos theta, sin theta)`` with four coefficients each
 (:class:`LinearRows`); for the footprint form the 8 of its 16 rows per node that cannot bind
 are left out (:func:`linear_rows`), so every form costs 8 rows per node (discs: 2 x 4; mixed:
-either). One solver is built per (N_fe, rows per node, solver settings) and cached; the row
-coefficients, boundary values and bounds are parameters, so a new case costs no rebuild.
+either). One solver is built per (N_fe, rows per node, solver settings) and cached (solvers of
+one size with other settings, e.g. the refinement's initial barrier parameter, share its
+expression graph); the row coefficients, boundary values and bounds are parameters, so a new
+case costs no rebuild.
 """
 
 from __future__ import annotations
 
-import functools
+import threading
+from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
@@ -385,10 +388,24 @@ def _row_path(n: int, n_rows: int, n_mid: int):
     return path
 
 
-@functools.lru_cache(maxsize=32)
-def _cached_problem(
+_CACHE_SIZE = 32  # built problems kept per process (the least recently used dropped first)
+_problems: OrderedDict[tuple, StageProblem] = OrderedDict()
+_lock = threading.Lock()  # guards _problems (a build runs outside it)
+
+
+def _new_problem(
     n: int, n_rows: int, n_mid: int, ends_free: bool, settings: SolverSettings
 ) -> StageProblem:
+    """A built problem. When one of the same structure with other solver settings is cached
+    (e.g. the refinement's other initial barrier parameter), only the solver is built, on
+    that problem's expression graph (:meth:`StageProblem.with_settings`: the same solver)."""
+    with _lock:
+        twin = next(
+            (p for k, p in reversed(_problems.items()) if k[:4] == (n, n_rows, n_mid, ends_free)),
+            None,
+        )
+    if twin is not None:
+        return twin.with_settings(settings)
     n_path = n_rows + n_mid
     return StageProblem(
         n=n,
@@ -413,11 +430,18 @@ def row_problem(
     ``ends_free``: nodes 0 and N have no node rows. Returns the problem and the time spent
     building it now (0 when it was cached).
     """
-    key = replace(settings, time_limit=None)
-    before = _cached_problem.cache_info().misses
-    prob = _cached_problem(int(n), int(n_rows), int(n_mid), bool(ends_free), key)
-    built = _cached_problem.cache_info().misses > before
-    return prob, (prob.build_time if built else 0.0)
+    key = (int(n), int(n_rows), int(n_mid), bool(ends_free), replace(settings, time_limit=None))
+    with _lock:
+        prob = _problems.get(key)
+        if prob is not None:
+            _problems.move_to_end(key)
+            return prob, 0.0
+    prob = _new_problem(*key)
+    with _lock:
+        _problems[key] = prob
+        while len(_problems) > _CACHE_SIZE:
+            _problems.popitem(last=False)
+    return prob, prob.build_time
 
 
 def tunnel_problem(n: int, n_slots: int, settings: SolverSettings) -> tuple[StageProblem, float]:

@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from .._numeric import unique
 from ..datatypes import PlanStatus, Scenario, Trajectory
 from ..geometry import ObstacleMap, verify_trajectory
 from ..optim import OcpSolution, box_constraints, solve_tunnel_ocp
@@ -337,7 +338,7 @@ def _colliding_elements(
     _, hit = omap.rects_clearance_and_collide(poses, np.array(vehicle.body_box()))
     n = len(traj) - 1
     k = np.searchsorted(traj.t, times[hit], side="right") - 1
-    return np.unique(np.clip(k, 0, n - 1))
+    return unique(np.clip(k, 0, n - 1))
 
 
 def _verify(
