@@ -332,6 +332,22 @@ def test_steering_aware_retime_respects_every_bound_and_is_bang_bang_on_a_line()
     assert np.all(r.v[1:100] > 0) and np.all(r.v[101:-1] < 0)
 
 
+def test_steering_aware_retime_takes_a_dwell_as_rest_not_as_hours():
+    """An OCP dwell steers over ~0 m (7e-8 m): its speed limit ds / t_steer is ~3e-7 m/s, and
+    the next interval (to a cusp) took 2 ds / vsum = 9 hours (parallel seed 7200491 of the
+    expert's demos; fatrop then stalled on that guess). It starts from rest instead."""
+    from planners.tunnel_stage import steering_aware_retime
+
+    st = np.zeros((5, 5))
+    st[:, 0] = [0.0, 7e-8, 7e-8 + 0.0047, 7e-8 + 0.004, 7e-8 - 0.002]
+    st[:, 3] = [0.0, 0.0, 0.005, -0.01, 0.0]
+    st[:, 4] = [0.1, 0.0, 0.0, 0.0, 0.0]
+    tr = Trajectory(np.linspace(0, 4, 5), st, np.zeros((5, 2)))
+    r = steering_aware_retime(tr, VEH)
+    assert r.duration < 5.0, np.diff(r.t)
+    assert np.abs(np.diff(r.phi) / np.diff(r.t)).max() <= VEH.omega_max + 1e-9
+
+
 # ------------------------------------------------------------------------- end to end
 def _plan_full(case_path, vehicle=VEH):
     from planners.cases import load_case

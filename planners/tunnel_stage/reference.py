@@ -94,6 +94,9 @@ def with_steering_dwells(
     return Trajectory(t_new[keep], s_new[keep], u_new[keep])
 
 
+_AT_REST = 1e-6  # m/s: node speeds below this are taken as 0 by the re-timing
+
+
 def steering_aware_retime(traj: Trajectory, vehicle: VehicleParams) -> Trajectory:
     """The minimum-time course along ``traj``'s path with the steering rate respected.
 
@@ -125,6 +128,10 @@ def steering_aware_retime(traj: Trajectory, vehicle: VehicleParams) -> Trajector
         vn[k + 1] = min(vn[k + 1], math.sqrt(vn[k] ** 2 + a2 * ds[k]))
     for k in range(n - 1, -1, -1):
         vn[k] = min(vn[k], math.sqrt(vn[k + 1] ** 2 + a2 * ds[k]))
+    # a node speed of a micrometre per second is a node at rest: an interval of ~0 length with
+    # a steering change (an OCP's dwell) leaves such speeds, and the interval next to it would
+    # take 2 ds / vsum, hours (parallel seed 7200491's refinement: 30,000 s)
+    vn[vn < _AT_REST] = 0.0
     vsum = vn[:-1] + vn[1:]
     with np.errstate(divide="ignore", invalid="ignore"):
         dt = np.where(vsum > 1e-12, 2.0 * ds / vsum, 2.0 * np.sqrt(ds / vehicle.a_max))

@@ -21,6 +21,9 @@ from .reference import steering_aware_retime, with_start_dwell, with_steering_dw
 
 __all__ = ["optimise"]
 
+#: a refinement's re-timed reference longer than this times the current solution is skipped
+_RETIME_MAX = 3.0
+
 
 def optimise(
     scenario: Scenario,
@@ -44,7 +47,8 @@ def optimise(
     ``iterations_total``, ``ocp_time_first`` (s, the first solve), ``solve_times`` (s, wall),
     ``solve_cpu_times`` (s, CPU), ``solve_iterations`` and ``solve_n_fe`` (one entry per OCP solve in call order: first
     attempt, repairs, recoveries, refinement), ``n_solves``, ``compiled`` (whether the final
-    solve ran compiled NLP functions), ``tf``, ``tf_before_refine``,
+    solve ran compiled NLP functions), ``compiled_solves`` (``{"ocp": [k, n], "refine": [k, n]}``:
+    k of the n solves of the first solution and of the refinement ran compiled code), ``tf``, ``tf_before_refine``,
     ``refine_iterations``, ``tf_history``, ``recoveries``, ``attempts`` (each tried variant and
     its outcome), ``min_clearance`` (m), ``cost`` (objective (4)), ``tpcap_cost``,
     ``max_defect`` (Euler defect), ``bound_violation``, ``n_fe``.
@@ -66,6 +70,9 @@ def optimise(
     ocp_first = None
     build_total = 0.0
     solve_log: list[tuple[float, int, int, float]] = []  # (wall s, iterations, N_fe, CPU s)
+    # per phase ("ocp": the first solution, "refine"): [solves on compiled code, solves]
+    compiled = {"ocp": [0, 0], "refine": [0, 0]}
+    phase = "ocp"
 
     def log(c: _Candidate) -> None:
         nonlocal iters_total, ocp_first, build_total
@@ -76,6 +83,8 @@ def optimise(
                 continue
             iters_total += max(sol.iterations, 0)
             build_total += sol.build_time
+            compiled[phase][0] += bool(sol.extra.get("compiled"))
+            compiled[phase][1] += 1
             solve_log.append(
                 (
                     sol.solve_time,
@@ -160,12 +169,14 @@ def optimise(
             n_first,
             coarse_path,
             solve_log,
+            compiled,
         )
 
     # ------------------------------------------------------------------ refinement (item 7)
     tf_hist = [best.trajectory.duration]
     t_ref = time.perf_counter()
     n_ref = 0
+    phase = "refine"
     if config.refine:
         # Each step grows new tunnels around a reference made from the last verified solution
         # and solves again from it; a candidate counts only once it has passed the exact check
@@ -182,6 +193,8 @@ def optimise(
                 ref = cur.trajectory
                 if mode == "retime":
                     ref = steering_aware_retime(ref, vehicle)
+                    if ref.duration > _RETIME_MAX * cur.trajectory.duration:
+                        continue  # a guess this slow cannot shorten t_f (and may stall a solver)
                     if at_rest:
                         ref = with_start_dwell(ref, best.attempt.n_fe)
                 c = _try(
@@ -224,6 +237,7 @@ def optimise(
         n_first,
         coarse_path,
         solve_log,
+        compiled,
     )
 
 
@@ -240,6 +254,7 @@ def _outcome(
     n_first: int,
     coarse_path: Any,
     solve_log: list | None = None,
+    compiled_solves: dict | None = None,
 ) -> OptimiseOutcome:
     times = dict(clock.times)
     times.setdefault("refine", 0.0)
@@ -263,6 +278,7 @@ def _outcome(
         "solve_cpu_times": [float(e[3]) for e in solve_log or ()],
         "n_solves": len(solve_log or ()),
         "compiled": None if c.solution is None else c.solution.extra.get("compiled"),
+        "compiled_solves": {k: list(v) for k, v in (compiled_solves or {}).items()},
     }
     if coarse_path is not None and hasattr(coarse_path, "disc_fit_fraction"):
         info["coarse_disc_fit_fraction"] = float(coarse_path.disc_fit_fraction)
