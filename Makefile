@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 OUT ?= out
 
-.PHONY: all install demo test test-slow bench bench-coarse bench-full bench-full-paper bench-full-tpcap bench-full-compare bench-full-paper-form bench-lot bench-frames bench-cold bench-env bench-env-highway bench-expert report lint format clean
+.PHONY: all install demo test test-slow bench bench-coarse bench-full bench-full-paper bench-full-tpcap bench-full-compare bench-full-paper-form bench-lot bench-frames bench-cold prepare bench-env bench-env-highway bench-expert report lint format clean
 
 all: test
 
@@ -61,8 +61,13 @@ bench-lot: $(STAMP)
 bench-frames: $(STAMP)
 	$(BIN)/python -m experiments.benchmark $(CASES) --stage full --transforms 3 --transform-seed 0 --figures 0 --out $(OUT)/bench-frames --overwrite
 
-# as a user meets it: one `python -m planners plan` process per case
-bench-cold: $(STAMP)
+# one-time machine set-up for fast plans: compile the OCP solvers the shipped cases solve into
+# the on-disk cache (a C compiler needed; minutes, skipped once done) and write the bytecode
+prepare: $(STAMP)
+	$(BIN)/python -m planners prepare --jobs 2
+
+# as a user meets it: one `python -m planners plan` process per case (after `prepare`)
+bench-cold: prepare
 	$(BIN)/python -m experiments.benchmark $(CASES) --cases planners/data/lot --stage full --cold --figures 0 --out $(OUT)/bench-cold --overwrite
 
 bench-env: $(STAMP)

@@ -31,7 +31,10 @@ transforms (any rotation, every second copy mirrored, a shift of up to 1 km, hea
 whole turns; written to ``OUTDIR/transformed/<folder>/<case>~t<j>.csv``); the summary then
 compares the success sets and gives the ratio of the copies' median time to the originals'.
 ``--cold`` plans each case in its own ``python -m planners plan --json`` process, as a user
-runs it (``t_process``: the wall time of the whole process). ``--clearance M`` plans with
+runs it (``t_process``: the wall time of the whole process; ``compiled_ocp`` / ``solves_ocp``
+and ``compiled_refine`` / ``solves_refine``: how many of the first solution's and the
+refinement's OCP solves ran compiled NLP functions, which ``python -m planners prepare``
+compiles once per machine; the summary counts them). ``--clearance M`` plans with
 ``PlannerConfig.clearance = M``. The summary breaks the time down by stage.
 
 Columns: the common ones (folder, case, status, success, failed_stage, tf, the stage's times)
@@ -51,7 +54,9 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from planners.benchmark_modes import (
+    COLD_COLUMNS,
     TRANSFORM_SEP,
+    compiled_section,
     invariance_section,
     run_case_cold,
     stage_section,
@@ -236,9 +241,11 @@ def main(argv=None) -> int:
                 rows.append(fut.result())
     wall = time.perf_counter() - t0
 
-    write_csv(rows, settings, args.out / "results.csv", ("t_process",) if args.cold else ())
+    write_csv(rows, settings, args.out / "results.csv", COLD_COLUMNS if args.cold else ())
     text = summarise(rows, settings)
     text += "\n".join(stage_section(rows, settings, cold=args.cold)) + "\n"
+    if args.cold and settings.stage == "full":
+        text += "\n".join(compiled_section(rows)) + "\n"
     if args.transforms:
         text += "\n".join(invariance_section(rows)) + "\n"
     text += (

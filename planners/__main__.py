@@ -5,6 +5,9 @@ Exit status 0 when the planner ran (whether it found a trajectory or reported a 
 status), 2 with a one-line message on stderr for unusable input (missing or malformed file,
 bad options).
 
+``prepare [--sizes N:R[:M] ...] [--jobs K]`` compiles the OCP solvers a typical plan uses into
+the on-disk cache and byte-compiles the package, once per machine (:mod:`planners.prepare`).
+
 ``lot --out DIR [--count N] [--seed S] [--check]`` writes the fixed-seed ``lot`` scene set
 (:func:`planners.scenes.write_lot_set`; the shipped ``planners/data/lot`` is ``--count 120
 --seed 2026``); ``--check`` then plans every case and exits 1 unless each one passes the
@@ -94,6 +97,18 @@ def build_parser() -> argparse.ArgumentParser:
     lot.add_argument(
         "--check", action="store_true", help="plan each case (full stage) and verify it"
     )
+    from .prepare import add_arguments
+
+    prep = sub.add_parser(
+        "prepare",
+        help="one-time set-up for fast plans: compile the OCP solvers, write the bytecode",
+        description="Compile the OCP's NLP functions for the problem sizes a typical plan "
+        "solves into the on-disk cache ($TUNNELPARK_CACHE_DIR, else ~/.cache/tunnelpark), "
+        "which every later plan loads, and byte-compile the package. Needs a C compiler ($CC "
+        "or cc). Skips what is already compiled; safe to interrupt and run again. Exit 0 when "
+        "done, 1 without a compiler or when a compilation failed.",
+    )
+    add_arguments(prep)
     return ap
 
 
@@ -133,6 +148,10 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     if args.command == "lot":
         return _lot(args)
+    if args.command == "prepare":
+        from .prepare import run
+
+        return run(args)
     if args.command != "plan":  # pragma: no cover - argparse enforces the choice
         return _fail(f"unknown command {args.command!r}")
     if args.out is not None and args.out.exists() and not args.overwrite:

@@ -32,11 +32,19 @@ __all__ = [
     "run_case_cold",
     "invariance_section",
     "stage_section",
+    "compiled_section",
     "TRANSFORM_SEP",
+    "COLD_COLUMNS",
 ]
 
 #: a transformed copy of case ``C`` is named ``C~t<j>`` (j = 1, 2, ...)
 TRANSFORM_SEP = "~t"
+#: the optimisation stage's phases whose compiled solves a cold row counts
+COMPILED_PHASES = ("ocp", "refine")
+#: the cold rows' own columns
+COLD_COLUMNS = ("t_process",) + tuple(
+    f"{what}_{phase}" for phase in COMPILED_PHASES for what in ("compiled", "solves")
+)
 
 
 def rigid_transform(
@@ -169,6 +177,9 @@ def run_case_cold(file: str, folder: str, settings: BenchSettings) -> CaseRow:
     if "n_obstacles" in vals:
         vals["n_obstacles"] = len(load_case(file).obstacles)
     vals["t_process"] = wall
+    for phase in COMPILED_PHASES:  # solves on compiled NLP functions, and all solves
+        k_n = (d.get("compiled_solves") or {}).get(phase)
+        vals[f"compiled_{phase}"], vals[f"solves_{phase}"] = (None, None) if k_n is None else k_n
     vals["message"] = d.get("message", "")
     return CaseRow(folder, name, file, vals)
 
@@ -250,4 +261,26 @@ def stage_section(rows: list[CaseRow], settings: BenchSettings, cold: bool = Fal
             v = [r.values[k] for r in rs if isinstance(r.values.get(k), (int, float))]
             cells.append(f"{np.median(v):.3f} / {np.percentile(v, 90):.3f}" if v else "")
         lines.append(f"| {folder} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def compiled_section(rows: list[CaseRow]) -> list[str]:
+    """Markdown: per optimisation phase, how many OCP solves ran compiled NLP functions (from
+    the on-disk cache that ``python -m planners prepare`` fills) in how many cases."""
+    lines = ["", "## Compiled solvers (OCP solves on compiled NLP functions)", ""]
+    for phase in COMPILED_PHASES:
+        pairs = [
+            (r.values.get(f"compiled_{phase}"), r.values.get(f"solves_{phase}"))
+            for r in rows
+            if isinstance(r.values.get(f"solves_{phase}"), int)
+        ]
+        k = sum(a for a, _ in pairs)
+        n = sum(b for _, b in pairs)
+        cases = [a == b for a, b in pairs if b]
+        lines.append(
+            f"- {phase}: {k}/{n} solves compiled; every solve compiled in "
+            f"{sum(cases)}/{len(cases)} cases with {phase} solves"
+        )
+    if all(not isinstance(r.values.get("solves_ocp"), int) for r in rows):
+        lines.append("- (no plan reported its solves)")
     return lines

@@ -437,6 +437,8 @@ def result_summary(res: PlanResult) -> dict:
         "gear_changes": info.get("gear_changes"),
         "expansions": info.get("expansions"),
         "disc_fit_fraction": _num(info.get("disc_fit_fraction")),
+        # the optimisation stage: [solves on compiled NLP functions, solves] per phase
+        "compiled_solves": info.get("compiled_solves"),
     }
 
 

@@ -31,7 +31,10 @@ class SolverSettings:
     (faster solves): "cached" (default) loads a library compiled earlier for
     the same problem structure and otherwise uses CasADi's virtual machine; "compile" also
     compiles a missing library now (tens of seconds, once per machine and structure; see
-    :func:`planners.tunnel_stage.prepare_solvers`); "off" never loads one.
+    :func:`planners.tunnel_stage.prepare_solvers`); "off" never loads one. ``python -m planners
+    prepare`` (:mod:`planners.prepare`) compiles the sizes a typical plan solves, once. The
+    library serves every setting of one solver name (its code does not depend on the
+    tolerances, limits or ``mu_init``, which are passed when it is loaded).
     ``jit``: CasADi's in-process JIT instead (compiles at every process start, no cache; off).
     ``tol``: the solver's convergence tolerance (on the scaled KKT error); ``constr_viol_tol``:
     the largest constraint violation (dynamics defects, rows; m, rad) it may stop at (None: the

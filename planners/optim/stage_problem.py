@@ -94,6 +94,14 @@ class _NoDeadline:
 
 
 # ------------------------------------------------------------------------- stage problem
+def _source_files(path) -> tuple[str, ...] | None:
+    """The source file defining the path builder ``path`` (hashed into a structure key), or
+    None when it has none (a builtin or a callable object: the oracle key is used then)."""
+    code = getattr(path, "__code__", None)
+    name = getattr(code, "co_filename", None)
+    return (name,) if name and name.endswith(".py") else None
+
+
 class StageProblem:
     """A built, reusable NLP solver for problem (5) with user-supplied stage path constraints.
 
@@ -112,6 +120,13 @@ class StageProblem:
 
     ``compiled`` says whether the NLP functions run as compiled code (see
     :mod:`planners.optim.codegen` and :meth:`use_compiled`); the numbers are the same either way.
+
+    ``structure``: a tuple (ints, strings, bools) that, together with the source of the module
+    defining ``path``, determines the path rows (e.g. ``("tunnel_rows", n_rows, n_mid,
+    ends_free)``). With it the compiled library is looked up under a key computed from the
+    structure, the sizes and a hash of the source files (:func:`codegen.structure_key`), and a
+    process that finds the library never builds the expression graph. Without it the key
+    hashes the serialised graph. The graph (``_nlp``, ``_oracle``) is built on first use.
     """
 
     def __init__(
@@ -127,6 +142,7 @@ class StageProblem:
         n_path_last: int | None = None,
         n_path_first: int | None = None,
         path_with_controls: bool = False,
+        structure: tuple | None = None,
     ):
         t0 = time.perf_counter()
         if n < 2:
@@ -143,14 +159,94 @@ class StageProblem:
         self.n_glob_param = n_glob_param
         self.settings = settings
 
-        # ------------------------------------------------------------ variables
+        # ------------------------------------------------------------ layout (no graph needed)
+        nx_list = [NX] * (n + 1)
+        nu_list = [NU + n_aux] * n + [self.n_aux_last]
+        ng_list = [self.n_path] * n + [self.n_path_last]
+        if self.n_path_first == 0:
+            ng_list[0] = 0
+        self.nw = int(sum(nx_list) + sum(nu_list))
+        self.ng = int(NX * n + sum(ng_list))
+        self.np = int((n + 1) * n_stage_param + 3 + n_glob_param)
+        self._nx_list, self._nu_list, self._ng_list = nx_list, nu_list, ng_list
+        # offsets of each stage in w
+        offs = np.concatenate(
+            [[0], np.cumsum([a + b for a, b in zip(nx_list, nu_list, strict=True)])]
+        )
+        self._w_off = offs.astype(int)
+        self._state_idx = self._w_off[:-1, None] + np.arange(NX)[None, :]  # (n+1, 6)
+        self._ctrl_idx = self._w_off[:-2, None] + NX + np.arange(NU)[None, :]  # (n, 2)
+        aux = [np.arange(self._w_off[k + 1] - self.n_aux, self._w_off[k + 1]) for k in range(n)]
+        aux.append(np.arange(self._w_off[n + 1] - self.n_aux_last, self._w_off[n + 1]))
+        self._aux_idx = np.concatenate(aux).astype(int)
+        goffs = [0]
+        for k in range(n + 1):
+            goffs.append(goffs[-1] + (NX if k < n else 0) + ng_list[k])
+        self._g_off = np.array(goffs, dtype=int)
+        self._path_mask = np.zeros(self.ng, dtype=bool)
+        for k in range(n + 1):
+            self._path_mask[self.path_slice(k)] = True
+
+        # ------------------------------------------------------------ the NLP (built on demand)
+        # The expression graph is only needed to build the solver over it, to compile it, or
+        # for the oracle key; a compiled library found under the structure key needs none.
+        self._graph_box: dict[str, Any] = {"path": path, "path_with_controls": path_with_controls}
+        self._structure = None
+        files = _source_files(path) if structure is not None else None
+        if files is not None:
+            self._structure = (
+                *tuple(structure),
+                "|stage_problem|",
+                n,
+                n_aux,
+                self.n_aux_last,
+                n_path,
+                self.n_path_last,
+                self.n_path_first,
+                n_stage_param,
+                n_glob_param,
+                bool(path_with_controls),
+            )
+            self._structure_files = files
+        self._setup_solver(settings)
+        self.build_time = time.perf_counter() - t0
+
+    # ---------------------------------------------------------------------- the graph
+    @property
+    def _nlp(self) -> dict:
+        """The NLP ``{"x", "f", "g", "p"}`` over SX (built on first use, shared by twins)."""
+        return self._graph()["nlp"]
+
+    @property
+    def _oracle(self) -> ca.Function:
+        """The NLP oracle ``(x, p) -> (f, g)`` (built on first use, shared by twins)."""
+        return self._graph()["oracle"]
+
+    @property
+    def graph_built(self) -> bool:
+        """Whether the expression graph has been built (a compiled solver needs none)."""
+        return "nlp" in self._graph_box
+
+    def _graph(self) -> dict:
+        box = self._graph_box
+        if "nlp" not in box:
+            nlp = self._build_graph(box["path"], box["path_with_controls"])
+            box["oracle"] = ca.Function(
+                "nlp", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]], ["x", "p"], ["f", "g"]
+            )
+            box["nlp"] = nlp
+        return box
+
+    def _build_graph(self, path, path_with_controls: bool) -> dict:
+        """Cost (4), the Euler dynamics and the path rows over SX, in the layout above."""
+        n, n_aux, n_stage_param = self.n, self.n_aux, self.n_stage_param
+        n_path = self.n_path
         S = [ca.SX.sym(f"s{k}", NX) for k in range(n + 1)]
         U = [ca.SX.sym(f"u{k}", NU + n_aux) for k in range(n)]
         U.append(ca.SX.sym(f"u{n}", self.n_aux_last))
         P = [ca.SX.sym(f"p{k}", n_stage_param) for k in range(n + 1)]
-        G = ca.SX.sym("glob", 3 + n_glob_param)  # L_W, w1, w2, then the problem's own
+        G = ca.SX.sym("glob", 3 + self.n_glob_param)  # L_W, w1, w2, then the problem's own
         w_parts, g_parts = [], []
-        nx_list, nu_list, ng_list = [], [], []
 
         # One stage of each part as a CasADi Function, called once per stage: the NLP graph is
         # built in C++ rather than element by element in Python.
@@ -193,49 +289,21 @@ class StageProblem:
         path_mid, path_last = stage_path(False), stage_path(True)
         for k in range(n + 1):
             w_parts += [S[k], U[k]]
-            nx_list.append(NX)
-            nu_list.append(int(U[k].numel()))
             if k < n:
                 g_parts.append(S[k + 1] - step(S[k], U[k][:NU], G))  # x_{k+1} - F(x_k, u_k)
             # -------------------------------------------------------- path constraints
             if (k == 0 and self.n_path_first == 0) or (k == n and self.n_path_last == 0):
-                ng_list.append(0)
                 continue
             aux = U[k][(0 if path_with_controls else NU) :] if k < n else U[k]
             rows = (path_last if k == n else path_mid)(S[k], aux, P[k], G)
             g_parts.append(rows)
-            ng_list.append(int(rows.numel()))
 
         w = ca.vertcat(*w_parts)
         g = ca.vertcat(*g_parts)
         p = ca.vertcat(*P, G)
-        self.nw = int(w.numel())
-        self.ng = int(g.numel())
-        self.np = int(p.numel())
-        self._nx_list, self._nu_list, self._ng_list = nx_list, nu_list, ng_list
-        # offsets of each stage in w
-        offs = np.concatenate(
-            [[0], np.cumsum([a + b for a, b in zip(nx_list, nu_list, strict=True)])]
-        )
-        self._w_off = offs.astype(int)
-        self._state_idx = self._w_off[:-1, None] + np.arange(NX)[None, :]  # (n+1, 6)
-        self._ctrl_idx = self._w_off[:-2, None] + NX + np.arange(NU)[None, :]  # (n, 2)
-        aux = [np.arange(self._w_off[k + 1] - self.n_aux, self._w_off[k + 1]) for k in range(n)]
-        aux.append(np.arange(self._w_off[n + 1] - self.n_aux_last, self._w_off[n + 1]))
-        self._aux_idx = np.concatenate(aux).astype(int)
-        goffs = [0]
-        for k in range(n + 1):
-            goffs.append(goffs[-1] + (NX if k < n else 0) + ng_list[k])
-        self._g_off = np.array(goffs, dtype=int)
-        self._path_mask = np.zeros(self.ng, dtype=bool)
-        for k in range(n + 1):
-            self._path_mask[self.path_slice(k)] = True
-
-        # ------------------------------------------------------------ solver
-        self._nlp = {"x": w, "f": J, "g": g, "p": p}
-        self._oracle = ca.Function("nlp", [w, p], [J, g], ["x", "p"], ["f", "g"])
-        self._setup_solver(settings)
-        self.build_time = time.perf_counter() - t0
+        if (int(w.numel()), int(g.numel()), int(p.numel())) != (self.nw, self.ng, self.np):
+            raise AssertionError("the NLP graph does not match its layout")  # pragma: no cover
+        return {"x": w, "f": J, "g": g, "p": p}
 
     def with_settings(self, settings: SolverSettings) -> StageProblem:
         """The same NLP with other solver settings: the expression graph, the oracle and the
@@ -252,7 +320,7 @@ class StageProblem:
     _SHARED = frozenset(
         "n n_aux n_aux_last n_path n_path_last n_path_first n_stage_param n_glob_param nw ng np "
         "_nx_list _nu_list _ng_list _w_off _state_idx _ctrl_idx _aux_idx _g_off _path_mask "
-        "_nlp _oracle".split()
+        "_graph_box _structure _structure_files".split()
     )
 
     def _setup_solver(self, settings: SolverSettings) -> None:
@@ -324,8 +392,23 @@ class StageProblem:
 
     # ---------------------------------------------------------------------- compiled code
     def library_key(self) -> str:
-        """The cache key of this problem's compiled NLP functions."""
+        """The cache key of this problem's compiled NLP functions: from the structure when the
+        problem has one (no graph needed), else from the serialised oracle."""
+        if self._structure is not None:
+            try:
+                return codegen.library_key(
+                    self._structure, self.settings.name, files=self._structure_files
+                )
+            except OSError:  # a source file cannot be read: hash the graph instead
+                pass
         return codegen.library_key(self._oracle, self.settings.name)
+
+    def _check_sizes(self, solver: ca.Function) -> None:
+        """A loaded solver must take this problem's variables, parameters and rows."""
+        got = tuple(solver.size_in(name) for name in ("x0", "p", "lbg"))
+        want = ((self.nw, 1), (self.np, 1), (self.ng, 1))
+        if got != want:
+            raise ValueError(f"the library's NLP has sizes {got}, this problem {want}")
 
     def use_compiled(self, compile: bool = False, directory=None) -> bool:
         """Switch to the compiled NLP functions of this structure if they are in the cache
@@ -344,7 +427,9 @@ class StageProblem:
             if lib is None:
                 self.codegen_message = "no compiled library in the cache"
                 return False
-            self.solver = ca.nlpsol("ocp", self.settings.name, str(lib), self._opts)
+            solver = ca.nlpsol("ocp", self.settings.name, str(lib), self._opts)
+            self._check_sizes(solver)
+            self.solver = solver
         except Exception as exc:  # no compiler, unwritable cache, a broken library file
             self.codegen_message = (
                 f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"

@@ -418,6 +418,8 @@ def _new_problem(
         n_path_first=0 if ends_free and not n_mid else None,
         n_path_last=0 if ends_free else n_rows,
         path_with_controls=bool(n_mid),
+        # with _row_path's source (hashed into the key) this determines the rows
+        structure=("tunnel_rows", int(n_rows), int(n_mid), bool(ends_free)),
     )
 
 
