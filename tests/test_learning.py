@@ -570,6 +570,7 @@ def test_dagger_warm_fits_the_init_model_and_shares_rollouts_by_failure(minari_d
         rows = list(csv.DictReader(fh))
     assert rows[1]["episodes_perpendicular"] == "5"
     assert float(rows[1]["episodes_per_minute"]) > 0
+    assert rows[0]["episodes_per_minute"] == "nan"  # round 0 loaded its data, ran nothing
     with pytest.raises(ValueError, match="family_weights"):
         DaggerConfig(family_weights="random")
     with pytest.raises(ValueError, match="difficulties"):

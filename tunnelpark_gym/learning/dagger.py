@@ -547,7 +547,7 @@ def _write_summary(out: Path, stats: Sequence[RoundStats], config: DaggerConfig,
             row += [s.rollout_collision.get(f, math.nan) for f in fams]
             row += [s.eval_success.get(f, math.nan) for f in fams]
             row += [s.episodes_per_family.get(f, 0) for f in fams]
-            rollouts = s.round >= 1 or not s.episodes_per_family
+            rollouts = s.round >= 1 or s.label_seconds > 0  # round 0 ran episodes itself
             row += [
                 60.0 * s.episodes / s.collect_seconds if s.collect_seconds > 0 and rollouts
                 else math.nan,
