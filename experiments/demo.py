@@ -5,12 +5,12 @@ episodes, with the evaluation table.
 
     python -m experiments.demo --out DIR [--overwrite] [--stage full|coarse] [--preset paper|tpcap]
         [--case Case1] [--family parallel perpendicular] [--episodes 3] [--seed 1000]
-        [--policy bc dagger rl rl_ft] [--skip-episodes]
+        [--policy bc dagger rl rl_ft generalist] [--skip-episodes]
 
 Writes ``DIR/case1.png`` (obstacles, start and goal, the coarse path coloured by gear, car
 footprints along the trajectory) and ``DIR/case1.csv`` (the trajectory) and prints the JSON
 summary of the plan; then runs the expert and each of ``--policy`` (the shipped ``bc`` and
-``dagger`` checkpoints and the RL ones, ``rl`` and ``rl_ft``, by default; a missing one is skipped with a note) on ``--episodes``
+``dagger`` checkpoints, the RL ones, ``rl`` and ``rl_ft``, and the ``generalist``, by default; a missing one is skipped with a note) on ``--episodes``
 seeded episodes of each ``--family`` and prints the evaluation table
 (:mod:`tunnelpark_gym.learning.evaluation`), also written to ``DIR/episodes.md`` with ``DIR/rates.png`` and
 ``DIR/trajectories_<family>.png``.
@@ -46,7 +46,7 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--policy",
         nargs="*",
-        default=["bc", "dagger", "rl", "rl_ft"],
+        default=["bc", "dagger", "rl", "rl_ft", "generalist"],
         help="learned policies beside the expert",
     )
     ap.add_argument("--skip-episodes", action="store_true", help="only plan and draw the case")

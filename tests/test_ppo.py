@@ -241,7 +241,7 @@ def _returns_to_go(model, family: str, seeds, gamma: float = 0.995):
     return vals[alive], ret[alive]
 
 
-@pytest.mark.parametrize("name", ["bc", "dagger", "rl_ft"])
+@pytest.mark.parametrize("name", ["bc", "dagger", "rl_ft", "generalist"])
 def test_shipped_value_nets_are_trained(name):
     """A value net fitted to the policy's returns predicts them: its values correlate with the
     shaped return-to-go of the policy's own episodes (an untrained head does not). Not ``rl``:

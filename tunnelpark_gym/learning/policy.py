@@ -270,6 +270,7 @@ register_policy("bc", _shipped)
 register_policy("dagger", _shipped)
 register_policy("rl", _shipped)
 register_policy("rl_ft", _shipped)
+register_policy("generalist", _shipped)
 
 
 def load_policy(spec: str) -> Policy:

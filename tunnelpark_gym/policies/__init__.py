@@ -1,7 +1,8 @@
 """Learned TunnelPark policies shipped with the package (trained from the planner expert).
 
 ``bc.zip`` (behaviour cloning), ``dagger.zip`` (DAgger), ``rl.zip`` (PPO from scratch) and
-``rl_ft.zip`` (PPO fine-tuned from the DAgger policy) are vanilla stable-baselines3 ``PPO`` models of ``TunnelPark-v0`` (flat observations, normalised actions; the observation
+``rl_ft.zip`` (PPO fine-tuned from the DAgger policy) and ``generalist.zip`` (DAgger over all
+five generated families) are vanilla stable-baselines3 ``PPO`` models of ``TunnelPark-v0`` (flat observations, normalised actions; the observation
 standardisation is folded into their first layers), so ``PPO.load(path)`` gives them back.
 Each has a JSON file beside it with the command and seed that produced it and its measured
 figures; ``README.md`` in this folder sums them up.
@@ -23,7 +24,7 @@ from typing import Any
 __all__ = ["SHIPPED", "shipped_path", "shipped_info", "load_shipped"]
 
 #: names of the shipped checkpoints
-SHIPPED = ("bc", "dagger", "rl", "rl_ft")
+SHIPPED = ("bc", "dagger", "rl", "rl_ft", "generalist")
 
 
 def _check(name: str) -> str:
