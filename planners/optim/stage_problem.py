@@ -6,6 +6,10 @@ first-order Runge-Kutta (forward Euler) on ``N`` finite elements, bounds (2), bo
 conditions (3) on all seven profiles at both ends, and a free final time ``t_f``. They differ
 only in their path constraints (within-tunnel boxes, or every obstacle).
 
+One job, one class: build this NLP, hand it to its solver (over the expression graph or as
+compiled code from :mod:`planners.optim.codegen`) and solve it; it runs past 600 lines
+because the layout helpers, the solver set-up and the solve belong to that one structure.
+
 Stage structure (what fatrop needs, and harmless for ipopt). Stage ``k = 0..N`` holds
 
 - the state ``s_k = [x, y, theta, v, phi, T]`` where ``T`` is ``t_f`` carried along as a state
