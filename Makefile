@@ -66,9 +66,11 @@ bench-frames: $(STAMP)
 prepare: $(STAMP)
 	$(BIN)/python -m planners prepare --jobs 2
 
-# as a user meets it: one `python -m planners plan` process per case (after `prepare`)
+# as a user meets it: one `python -m planners plan` process per case (after `prepare`), for
+# every shipped case and for the public cases' 3 rigidly transformed copies (~5 min)
 bench-cold: prepare
 	$(BIN)/python -m experiments.benchmark $(CASES) --cases planners/data/lot --stage full --cold --figures 0 --out $(OUT)/bench-cold --overwrite
+	$(BIN)/python -m experiments.benchmark $(CASES) --stage full --cold --transforms 3 --transform-seed 0 --figures 0 --out $(OUT)/bench-cold-frames --overwrite
 
 bench-env: $(STAMP)
 	$(BIN)/python -m experiments.bench_env

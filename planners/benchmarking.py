@@ -42,6 +42,7 @@ __all__ = [
     "group_by_folder",
     "STAGE_COLUMNS",
     "STAGE_TIMES",
+    "ABSENT_IS_ZERO",
     "COMPARE_COLUMNS",
 ]
 
@@ -80,7 +81,7 @@ STAGE_COLUMNS: dict[str, tuple[str, ...]] = {
 }
 # per-stage wall times (keys of PlanResult.times), "total" last
 STAGE_TIMES: dict[str, tuple[str, ...]] = {
-    "coarse": ("coarse", "time_course", "verify", "total"),
+    "coarse": ("coarse", "time_course", "verify", "first_frame", "total"),
     "full": (
         "coarse",
         "time_course",
@@ -89,9 +90,12 @@ STAGE_TIMES: dict[str, tuple[str, ...]] = {
         "verify",
         "refine",
         "solver_build",
+        "first_frame",
         "total",
     ),
 }
+# stage times a plan reports only when it ran (0 s otherwise)
+ABSENT_IS_ZERO = ("first_frame",)
 # --compare full-ocp (see planners.comparison.full_ocp_fields)
 COMPARE_COLUMNS = (
     "full_status",
@@ -234,7 +238,7 @@ def run_case(file: str, folder: str, settings: BenchSettings | None = None) -> C
         "tf": res.tf,
     }
     for k in STAGE_TIMES[settings.stage]:
-        vals[f"t_{k}"] = res.times.get(k)
+        vals[f"t_{k}"] = res.times.get(k, 0.0 if k in ABSENT_IS_ZERO else None)
     extra: dict = {}
     derived: dict = {"n_obstacles": len(scenario.obstacles)}
     if settings.stage == "full":

@@ -141,7 +141,9 @@ def plan(
     absolute ``time.perf_counter()`` value) bound the whole call; the earlier one wins.
 
     Returns a :class:`PlanResult` in the scenario's own frame. ``times`` holds per-stage wall
-    seconds ("coarse", "time_course", "verify", "total"); ``info`` holds ``path_length`` (m),
+    seconds ("coarse", "time_course", "verify", "total"; "first_frame" when the plan in the
+    aligned frame failed and the stages' times are those of the retry in the scenario's own
+    frame); ``info`` holds ``path_length`` (m),
     ``gear_changes``, ``min_clearance`` (m, of the verified trajectory), ``expansions``,
     ``disc_fit_fraction`` and ``coarse_path`` (the :class:`CoarsePath`, scenario frame).
     Infeasible tasks are results (START_IN_COLLISION, GOAL_IN_COLLISION, NO_COARSE_PATH,
@@ -183,7 +185,9 @@ def plan(
         )
         info = dict(second.info)
         info["first_frame"] = {"status": res.status.value, "total": res.times.get("total")}
-        res = replace(second, info=info)
+        # the stages' times are the second frame's; the first frame's wall time is its own entry
+        times = dict(second.times, first_frame=float(res.times.get("total", 0.0)))
+        res = replace(second, info=info, times=times)
     return res
 
 

@@ -130,3 +130,33 @@ def test_cold_run_of_one_case_reports_the_process(tmp_path):
     bad.write_text("1,2,3")
     row = run_case_cold(str(bad), "x", settings)
     assert row.values["status"] == "bad_input" and "at least 7 values" in row.values["message"]
+
+
+def test_a_retry_in_the_own_frame_reports_the_first_frame_s_time(monkeypatch):
+    """When the plan in the aligned frame fails, the stages' times are the retry's and the
+    failed first frame's wall time is ``times["first_frame"]``, so that the stages add up."""
+    import planners.pipeline as pipeline
+
+    case = load_case(benchmark_dir("tpcap") / "Case1.csv")
+    real = pipeline._plan_in
+    calls = []
+
+    def first_fails(frame, scenario, *args):
+        res = real(frame, scenario, *args)
+        calls.append(frame)
+        if len(calls) == 1:
+            from dataclasses import replace
+
+            from planners.datatypes import PlanStatus
+
+            return replace(res, status=PlanStatus.OCP_FAILED, trajectory=None, failed_stage="ocp")
+        return res
+
+    monkeypatch.setattr(pipeline, "_plan_in", first_fails)
+    res = plan(case, stage="coarse")
+    assert len(calls) == 2 and res.success
+    assert calls[0].rotation != 0.0 or calls[0].mirror
+    assert res.info["first_frame"]["status"] == "ocp_failed"
+    first = res.times["first_frame"]
+    assert first > 0 and first == res.info["first_frame"]["total"]
+    assert res.times["total"] >= first + res.times["coarse"]
