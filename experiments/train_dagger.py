@@ -185,14 +185,14 @@ def main(argv: list[str] | None = None) -> int:
             raise SystemExit(
                 "train_dagger: --init-model needs the --init-dataset it was trained on"
             )
-        from tunnelpark_gym.learning.features import GoalZoom
+        from tunnelpark_gym.learning.features import GoalZoom, RingLidar
         from tunnelpark_gym.learning.model import load_for_training, widen_for_goal_zoom
 
         try:
             init_model = load_for_training(args.init_model)
             model, norm = init_model
             if config.policy.goal_zoom and not isinstance(
-                model.policy.features_extractor, GoalZoom
+                model.policy.features_extractor, (GoalZoom, RingLidar)
             ):
                 model = widen_for_goal_zoom(model, norm, config.policy.goal_zoom, config.seed)
                 init_model = (model, norm)

@@ -252,6 +252,52 @@ def test_goal_zoom_reads_the_goal_in_metres_through_fold_export_and_load(tmp_pat
         L.PolicySpec(goal_zoom=-1.0)
 
 
+
+def test_ring_lidar_sees_a_rotated_ring_the_same_and_keeps_its_actions_through_export(tmp_path):
+    """``PolicySpec.lidar_conv``: circular convolutions over the rays (RingLidar). Rotating the
+    ring by a multiple of the stride product rotates the feature maps (no seam behind the car);
+    the extractor reads raw units whether fed standardised observations (training, its input
+    map = the normaliser) or, exported, raw ones; the zip loads through SB3 and for training."""
+    from stable_baselines3 import PPO
+
+    from tunnelpark_gym.learning.features import RingLidar
+
+    rng = np.random.default_rng(5)
+    env = gym.make(ENV_ID)
+    obs = _near_goal_obs(env, 32, rng)
+    n = obs.shape[1]
+    spec = L.PolicySpec((32, 32), goal_zoom=0.5, lidar_conv=(4, 8), lidar_kernel=3)
+    model = L.make_ppo(env.observation_space, env.action_space, spec, 0)
+    ext = model.policy.features_extractor
+    rays = n - 6
+    assert isinstance(ext, RingLidar) and ext.features_dim == 6 + 2 + 8 * (rays // 2)
+    with torch.no_grad():
+        maps = ext.conv(torch.as_tensor(obs[:, None, 6:] * 2 - 1))
+        turned = ext.conv(torch.as_tensor(np.roll(obs[:, 6:], 4, axis=1)[:, None] * 2 - 1))
+    np.testing.assert_allclose(torch.roll(maps, 2, dims=2).numpy(), turned.numpy(), atol=1e-5)
+    norm = L.ObsNormalizer(rng.normal(0, 0.1, n), rng.uniform(0.1, 3, n))
+    L.attach_normalizer(model.policy, norm)
+    x = torch.as_tensor(norm(obs))
+    with torch.no_grad():
+        feats = ext(x).numpy()
+        before = model.policy.get_distribution(x).distribution.mean.numpy()
+    np.testing.assert_allclose(feats[:, :6], obs[:, :6], atol=1e-5)
+    np.testing.assert_allclose(feats[:, 6:8], np.tanh(obs[:, 2:4] * 20.0 / 0.5), atol=1e-5)
+    path = L.export_ppo(model, norm, tmp_path / "ring", {})
+    loaded = PPO.load(path, device="cpu")
+    assert isinstance(loaded.policy.features_extractor, RingLidar)
+    got, _ = loaded.predict(obs, deterministic=True)
+    np.testing.assert_allclose(got, np.clip(before, -1, 1), atol=1e-4)
+    again, _ = L.load_for_training(path)
+    with torch.no_grad():
+        resumed = again.policy.get_distribution(x).distribution.mean.numpy()
+    np.testing.assert_allclose(resumed, before, atol=1e-4)
+    with pytest.raises(ValueError, match="lidar_kernel"):
+        L.PolicySpec(lidar_conv=(8,), lidar_kernel=4)
+    with pytest.raises(ValueError, match="lidar_conv"):
+        L.PolicySpec(lidar_conv=(0,))
+
+
 def test_widening_for_goal_zoom_keeps_the_actions_and_learns_the_new_inputs():
     """A model widened with :func:`widen_for_goal_zoom` acts exactly as before (the new inputs
     start with zero weights) and its loss has a gradient on the new weights."""

@@ -6,7 +6,7 @@ module             job
 =================  =========================================================================
 ``data``         demonstration arrays, seeds, Minari / npz reading
 ``model``        the learner's network, normaliser folding, saving and loading
-``features``     GoalZoom, the goal-zoom features extractor (imports torch)
+``features``     GoalZoom and RingLidar, the features extractors (import torch)
 ``bc``           behaviour cloning
 ``policy``       the policy interface and loading policies by name or path
 ``rollout``      the one episode runner, DAgger's labelled rollouts and their Collector
@@ -60,8 +60,9 @@ _WHERE: dict[str, str] = {
     "load_ppo": "model",
     "load_for_training": "model",
     "quiet_alias_warnings": "model",
-    # features: GoalZoom, the goal-zoom features extractor (imports torch)
+    # features: GoalZoom and RingLidar, the features extractors (import torch)
     "GoalZoom": "features",
+    "RingLidar": "features",
     "GOAL_INDEX": "features",
     # bc: behaviour cloning
     "BCConfig": "bc",

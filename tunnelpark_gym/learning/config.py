@@ -247,6 +247,16 @@ def add_fit_arguments(parser) -> None:
         "last metre (tunnelpark_gym.learning.features.GoalZoom); with train_dagger --init-model of a "
         "model without it, the model is widened with zero weights on the new inputs (0: off)",
     )  # fmt: skip
+    net.add_argument(
+        "--lidar-conv", type=int, nargs="+", default=list(s.lidar_conv), metavar="C",
+        help="channels of circular convolutions over the lidar ring (e.g. 16 32 32; each after "
+        "the first halves the rays; tunnelpark_gym.learning.features.RingLidar); default: the "
+        "rays are flat MLP inputs",
+    )  # fmt: skip
+    net.add_argument(
+        "--lidar-kernel", type=int, default=s.lidar_kernel, metavar="K",
+        help="width of those convolutions in rays (odd)",
+    )
     parser.add_argument(
         "--no-mirror", action="store_true",
         help="do not add the left-right mirror image of every training state",
@@ -268,7 +278,10 @@ def fit_settings(args, **bc_fields) -> tuple[BCConfig, PolicySpec]:
         mirror=not args.no_mirror,
         **bc_fields,
     )
-    spec = PolicySpec(tuple(args.net_arch), args.activation, args.log_std_init, args.goal_zoom)
+    spec = PolicySpec(
+        tuple(args.net_arch), args.activation, args.log_std_init, args.goal_zoom,
+        tuple(args.lidar_conv), args.lidar_kernel,
+    )  # fmt: skip
     return config, spec
 
 

@@ -1,5 +1,5 @@
-"""A features extractor for SB3 policies on ``TunnelPark-v0``: the observation plus a magnified
-view of the goal offset.
+"""Features extractors for SB3 policies on ``TunnelPark-v0``: the observation plus a magnified
+view of the goal offset (:class:`GoalZoom`), and the lidar read as a ring (:class:`RingLidar`).
 
 The env observes the goal in the car's frame divided by 20 m (``obs[2:4]``, see
 :data:`tunnelpark_gym.env.OBS_DISTANCE_SCALE`), so that the whole car park fits in a few units.
@@ -28,9 +28,10 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
 from tunnelpark_gym.env import OBS_DISTANCE_SCALE
 
-__all__ = ["GoalZoom", "GOAL_INDEX"]
+__all__ = ["GoalZoom", "RingLidar", "GOAL_INDEX", "STATE_WIDTH"]
 
 GOAL_INDEX = (2, 3)  # the goal's offset in the car frame, metres / OBS_DISTANCE_SCALE
+STATE_WIDTH = 6  # obs[:6]: speed, steering, goal offset, goal heading; obs[6:]: the lidar rays
 
 
 class GoalZoom(BaseFeaturesExtractor):
@@ -60,3 +61,75 @@ class GoalZoom(BaseFeaturesExtractor):
         x = observations.float().flatten(1)
         goal = x[:, list(GOAL_INDEX)] * self.in_std + self.in_mean
         return torch.cat([x, torch.tanh(goal * self.gain)], dim=1)
+
+
+class RingLidar(BaseFeaturesExtractor):
+    """``[state, tanh(goal_m / zoom), conv(lidar)]``: the rays (``obs[6:]``, ray k at body angle
+    ``-pi + 2 pi k / n``) read by circular 1-D convolutions, so that one filter sees an obstacle
+    the same way at every bearing and the ring has no seam behind the car.
+
+    ``channels`` (e.g. ``(16, 32, 32)``): the first convolution keeps the ray count, each later
+    one halves it (stride 2); ``kernel`` rays wide (odd), ReLU after each. The state (``obs[:6]``)
+    and, with ``zoom > 0`` m, :class:`GoalZoom`'s magnified goal offset are passed beside the
+    flattened maps. The extractor reads raw observations: ``in_mean`` / ``in_std`` (buffers
+    saved with the model) map its input back to the env's units, the normaliser's statistics
+    while it is trained on standardised observations and ``(0, 1)`` once exported
+    (:func:`tunnelpark_gym.learning.model.fold_normalizer` sets them, and leaves the linear layers
+    alone: the convolutions must see rays in their own units, 0 touching to 1 free)."""
+
+    def __init__(
+        self,
+        observation_space: gym.spaces.Box,
+        channels: tuple[int, ...] = (16, 32, 32),
+        kernel: int = 5,
+        zoom: float = 0.5,
+    ):
+        shape = getattr(observation_space, "shape", None)
+        if shape is None or len(shape) != 1 or shape[0] < STATE_WIDTH + 8:
+            raise ValueError(
+                f"RingLidar needs a flat TunnelPark observation with at least 8 lidar rays, "
+                f"got shape {shape!r}"
+            )
+        chans = tuple(channels)
+        if not chans or not all(isinstance(c, int) and 1 <= c <= 256 for c in chans):
+            raise ValueError(f"RingLidar.channels must be 1..256 each, got {channels!r}")
+        if not (isinstance(kernel, int) and kernel % 2 == 1 and 1 <= kernel <= 15):
+            raise ValueError(f"RingLidar.kernel must be an odd number of rays in 1..15, got {kernel!r}")
+        if not (isinstance(zoom, (int, float)) and 0.0 <= float(zoom) < float("inf")):
+            raise ValueError(f"RingLidar.zoom must be >= 0 metres (0: off), got {zoom!r}")
+        n = int(shape[0])
+        rays = n - STATE_WIDTH
+        layers, width, length = [], 1, rays
+        for i, c in enumerate(chans):
+            stride = 1 if i == 0 else 2
+            layers += [
+                torch.nn.Conv1d(width, c, kernel, stride=stride, padding=kernel // 2,
+                                padding_mode="circular"),
+                torch.nn.ReLU(),
+            ]  # fmt: skip
+            width = c
+            length = (length + 2 * (kernel // 2) - kernel) // stride + 1
+        n_zoom = len(GOAL_INDEX) if zoom else 0
+        super().__init__(observation_space, features_dim=STATE_WIDTH + n_zoom + width * length)
+        self.conv = torch.nn.Sequential(*layers)
+        self.zoom = float(zoom)
+        self.gain = OBS_DISTANCE_SCALE / self.zoom if zoom else 0.0
+        self.register_buffer("in_mean", torch.zeros(n))
+        self.register_buffer("in_std", torch.ones(n))
+
+    def set_input_map(self, mean, std) -> None:
+        """The affine map from the extractor's input to the env's units, every feature
+        (``raw = x * std + mean``); ``(0, 1)`` for raw observations."""
+        with torch.no_grad():
+            self.in_mean.copy_(torch.as_tensor(mean, dtype=torch.float32))
+            self.in_std.copy_(torch.as_tensor(std, dtype=torch.float32))
+
+    def forward(self, observations: torch.Tensor) -> torch.Tensor:
+        raw = observations.float().flatten(1) * self.in_std + self.in_mean
+        state = raw[:, :STATE_WIDTH]
+        rays = raw[:, None, STATE_WIDTH:] * 2.0 - 1.0  # free -> 1, touching -> -1
+        parts = [state]
+        if self.zoom:
+            parts.append(torch.tanh(raw[:, list(GOAL_INDEX)] * self.gain))
+        parts.append(self.conv(rays).flatten(1))
+        return torch.cat(parts, dim=1)

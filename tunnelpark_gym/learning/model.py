@@ -87,12 +87,16 @@ class PolicySpec:
     net), ``activation`` in ("tanh", "relu"), ``log_std_init`` (log of the Gaussian's initial
     std, in normalised action units), ``goal_zoom`` (m; > 0: the network also reads
     ``tanh(goal offset / goal_zoom)``, :class:`~tunnelpark_gym.learning.features.GoalZoom`; 0: the
-    observation only)."""
+    observation only), ``lidar_conv`` (channels of circular convolutions over the lidar ring,
+    ``lidar_kernel`` rays wide, :class:`~tunnelpark_gym.learning.features.RingLidar`; empty: the
+    rays are flat inputs of the MLP)."""
 
     net_arch: tuple[int, ...] = (256, 256)
     activation: str = "relu"
     log_std_init: float = -1.0
     goal_zoom: float = 0.0
+    lidar_conv: tuple[int, ...] = ()
+    lidar_kernel: int = 5
 
     def __post_init__(self) -> None:
         arch = tuple(self.net_arch)
@@ -106,6 +110,15 @@ class PolicySpec:
         check_number("PolicySpec", "log_std_init", self.log_std_init, -20.0, 5.0, lo_open=True)
         if self.goal_zoom != 0:
             check_number("PolicySpec", "goal_zoom", self.goal_zoom, 0.0, 100.0, lo_open=True)
+        conv = tuple(self.lidar_conv)
+        if not all(isinstance(c, (int, np.integer)) and not isinstance(c, bool) and 1 <= c <= 256
+                   for c in conv):  # fmt: skip
+            raise ValueError(f"PolicySpec.lidar_conv must be 1..256 channels each, got {conv!r}")
+        object.__setattr__(self, "lidar_conv", tuple(int(c) for c in conv))
+        k = self.lidar_kernel
+        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k % 2 != 1 or not 1 <= k <= 15:
+            raise ValueError(f"PolicySpec.lidar_kernel must be an odd number in 1..15, got {k!r}")
+        object.__setattr__(self, "lidar_kernel", int(k))
 
     def policy_kwargs(self) -> dict[str, Any]:
         import torch
@@ -117,7 +130,16 @@ class PolicySpec:
             "activation_fn": act,
             "log_std_init": float(self.log_std_init),
         }
-        if self.goal_zoom:
+        if self.lidar_conv:
+            from .features import RingLidar
+
+            kwargs["features_extractor_class"] = RingLidar
+            kwargs["features_extractor_kwargs"] = {
+                "channels": self.lidar_conv,
+                "kernel": self.lidar_kernel,
+                "zoom": float(self.goal_zoom),
+            }
+        elif self.goal_zoom:
             from .features import GoalZoom
 
             kwargs["features_extractor_class"] = GoalZoom
@@ -180,6 +202,13 @@ def _first_linears(policy) -> list:
     return out
 
 
+def _reads_raw_inside(policy) -> bool:
+    """Whether ``policy``'s extractor maps its whole input back to raw units itself."""
+    from .features import RingLidar
+
+    return isinstance(policy.features_extractor, RingLidar)
+
+
 def _padded(normalizer: ObsNormalizer, width: int):
     """``(mean, std)`` as float32 tensors of the first layers' input width: the observation's
     entries, then 0 and 1 for the features an extractor appends (already in their units)."""
@@ -198,10 +227,18 @@ def _padded(normalizer: ObsNormalizer, width: int):
 def attach_normalizer(policy, normalizer: ObsNormalizer | None) -> None:
     """Tell ``policy``'s features extractor what its input is: ``normalizer``'s output (the
     policy is being trained on standardised observations) or, with None, raw observations.
-    Only :class:`~tunnelpark_gym.learning.features.GoalZoom` needs to know; others are left alone."""
-    from .features import GOAL_INDEX, GoalZoom
+    Only :class:`~tunnelpark_gym.learning.features.GoalZoom` and
+    :class:`~tunnelpark_gym.learning.features.RingLidar` need to know; others are left alone."""
+    from .features import GOAL_INDEX, GoalZoom, RingLidar
 
     ext = policy.features_extractor
+    if isinstance(ext, RingLidar):
+        if normalizer is None:
+            n = ext.in_mean.shape[0]
+            ext.set_input_map(np.zeros(n), np.ones(n))
+        else:
+            ext.set_input_map(normalizer.mean, normalizer.std)
+        return
     if not isinstance(ext, GoalZoom):
         return
     if normalizer is None:
@@ -212,9 +249,14 @@ def attach_normalizer(policy, normalizer: ObsNormalizer | None) -> None:
 
 
 def fold_normalizer(policy, normalizer: ObsNormalizer) -> None:
-    """Make ``policy`` act on raw observations as it did on ``normalizer``'s output (in place)."""
+    """Make ``policy`` act on raw observations as it did on ``normalizer``'s output (in place).
+    A :class:`~tunnelpark_gym.learning.features.RingLidar` policy reads raw units inside its
+    extractor, so only the extractor's input map changes."""
     import torch
 
+    if _reads_raw_inside(policy):
+        attach_normalizer(policy, None)
+        return
     with torch.no_grad():
         for lin in _first_linears(policy):
             mean, std = _padded(normalizer, lin.in_features)
@@ -229,6 +271,9 @@ def unfold_normalizer(policy, normalizer: ObsNormalizer) -> None:
     so that ``policy`` acts on ``normalizer``'s output as it did on raw observations."""
     import torch
 
+    if _reads_raw_inside(policy):
+        attach_normalizer(policy, normalizer)
+        return
     with torch.no_grad():
         for lin in _first_linears(policy):
             mean, std = _padded(normalizer, lin.in_features)
