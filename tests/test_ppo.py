@@ -162,8 +162,16 @@ def test_lean_ppo_writes_its_files_and_logs(tmp_path):
     assert PPO.load(tmp_path / "model.zip").num_timesteps == 128
 
 
-def test_value_warmup_moves_the_value_net_only(tmp_path):
-    model = _model(seed=1)
+@pytest.mark.parametrize("ring", [False, True])
+def test_value_warmup_moves_the_value_net_only(tmp_path, ring):
+    """Also with a features extractor that has weights and is shared by the policy and the
+    value net (RingLidar): the value-only updates must not move it."""
+    if ring:
+        env = gym.make(ENV_ID)
+        spec = PolicySpec((16,), "tanh", -0.5, goal_zoom=0.5, lidar_conv=(4, 4), lidar_kernel=3)
+        model = make_ppo(env.observation_space, env.action_space, spec, 1)
+    else:
+        model = _model(seed=1)
     before = {k: v.clone() for k, v in model.policy.state_dict().items()}
     train_lean_ppo(model, _cfg(value_warmup=2, lr=1e-2), ("parallel",), 0.5, tmp_path, seed=0,
                    val_seeds=[1], progress=False)  # fmt: skip

@@ -440,6 +440,21 @@ def train_lean_ppo(
     return summary
 
 
+def _values_only(policy, obs):
+    """The value net's output with no gradient into a features extractor the policy shares
+    (SB3's default): a value-only update then leaves the actions exactly as they were, also
+    for extractors with weights (RingLidar's convolutions)."""
+    import torch
+    from stable_baselines3.common.policies import BasePolicy
+
+    if getattr(policy, "share_features_extractor", False):
+        with torch.no_grad():
+            feats = BasePolicy.extract_features(policy, obs, policy.features_extractor)
+    else:
+        feats = BasePolicy.extract_features(policy, obs, policy.vf_features_extractor)
+    return policy.value_net(policy.mlp_extractor.forward_critic(feats))
+
+
 def _update(policy, ref, opt, cfg: LeanPPOConfig, b_obs, b_act, b_logp, adv, ret, value_only):
     import torch
 
@@ -459,7 +474,7 @@ def _update(policy, ref, opt, cfg: LeanPPOConfig, b_obs, b_act, b_logp, adv, ret
             idx = perm[s : s + mb]
             o = obs[idx]
             if value_only:
-                v = policy.predict_values(o).squeeze(-1)
+                v = _values_only(policy, o).squeeze(-1)
                 loss = 0.5 * ((v - rett[idx]) ** 2).mean()
                 vls.append(loss.item())
             else:
