@@ -211,6 +211,17 @@ def _near_goal_obs(env, n: int, rng) -> np.ndarray:
     return obs
 
 
+def _acts_as_before(loaded, path, obs, x, before) -> None:
+    """The exported model acts on raw ``obs`` as the trained one did on standardised ``x``
+    (``before``: its mean actions), and so does the model loaded for further training."""
+    got, _ = loaded.predict(obs, deterministic=True)
+    np.testing.assert_allclose(got, np.clip(before, -1, 1), atol=1e-4)
+    again, _ = L.load_for_training(path)
+    with torch.no_grad():
+        resumed = again.policy.get_distribution(x).distribution.mean.numpy()
+    np.testing.assert_allclose(resumed, before, atol=1e-4)
+
+
 def test_goal_zoom_reads_the_goal_in_metres_through_fold_export_and_load(tmp_path):
     """``PolicySpec.goal_zoom``: the network reads [obs, tanh(goal metres / zoom)] of the raw
     observation whether it is fed standardised observations (training) or, folded and saved,
@@ -242,12 +253,7 @@ def test_goal_zoom_reads_the_goal_in_metres_through_fold_export_and_load(tmp_pat
     with torch.no_grad():
         raw_feats = loaded.policy.features_extractor(torch.as_tensor(obs)).numpy()
     np.testing.assert_allclose(raw_feats[:, n:], feats[:, n:], atol=1e-5)
-    got, _ = loaded.predict(obs, deterministic=True)
-    np.testing.assert_allclose(got, np.clip(before, -1, 1), atol=1e-4)
-    again, _ = L.load_for_training(path)
-    with torch.no_grad():
-        resumed = again.policy.get_distribution(x).distribution.mean.numpy()
-    np.testing.assert_allclose(resumed, before, atol=1e-4)
+    _acts_as_before(loaded, path, obs, x, before)
     with pytest.raises(ValueError, match="goal_zoom"):
         L.PolicySpec(goal_zoom=-1.0)
 
@@ -286,12 +292,7 @@ def test_ring_lidar_sees_a_rotated_ring_the_same_and_keeps_its_actions_through_e
     path = L.export_ppo(model, norm, tmp_path / "ring", {})
     loaded = PPO.load(path, device="cpu")
     assert isinstance(loaded.policy.features_extractor, RingLidar)
-    got, _ = loaded.predict(obs, deterministic=True)
-    np.testing.assert_allclose(got, np.clip(before, -1, 1), atol=1e-4)
-    again, _ = L.load_for_training(path)
-    with torch.no_grad():
-        resumed = again.policy.get_distribution(x).distribution.mean.numpy()
-    np.testing.assert_allclose(resumed, before, atol=1e-4)
+    _acts_as_before(loaded, path, obs, x, before)
     with pytest.raises(ValueError, match="lidar_kernel"):
         L.PolicySpec(lidar_conv=(8,), lidar_kernel=4)
     with pytest.raises(ValueError, match="lidar_conv"):

@@ -34,6 +34,19 @@ GOAL_INDEX = (2, 3)  # the goal's offset in the car frame, metres / OBS_DISTANCE
 STATE_WIDTH = 6  # obs[:6]: speed, steering, goal offset, goal heading; obs[6:]: the lidar rays
 
 
+def _add_input_map(module: torch.nn.Module, width: int) -> None:
+    """The buffers ``in_mean`` (zeros) and ``in_std`` (ones) of ``width`` features, saved with
+    the model: the affine map ``raw = x * in_std + in_mean`` of an extractor's input."""
+    module.register_buffer("in_mean", torch.zeros(width))
+    module.register_buffer("in_std", torch.ones(width))
+
+
+def _set_input_map(module: torch.nn.Module, mean, std) -> None:
+    with torch.no_grad():
+        module.in_mean.copy_(torch.as_tensor(mean, dtype=torch.float32))
+        module.in_std.copy_(torch.as_tensor(std, dtype=torch.float32))
+
+
 class GoalZoom(BaseFeaturesExtractor):
     """``[obs, tanh(goal_m / zoom)]`` with ``goal_m`` the goal offset in the car frame in metres
     (module doc); ``zoom`` in metres, positive."""
@@ -47,15 +60,12 @@ class GoalZoom(BaseFeaturesExtractor):
         super().__init__(observation_space, features_dim=int(shape[0]) + len(GOAL_INDEX))
         self.zoom = float(zoom)
         self.gain = OBS_DISTANCE_SCALE / self.zoom
-        self.register_buffer("in_mean", torch.zeros(len(GOAL_INDEX)))
-        self.register_buffer("in_std", torch.ones(len(GOAL_INDEX)))
+        _add_input_map(self, len(GOAL_INDEX))
 
     def set_input_map(self, mean, std) -> None:
         """The affine map from the extractor's input to the env's units for the goal components
         (``raw = x * std + mean``); ``(0, 1)`` for raw observations."""
-        with torch.no_grad():
-            self.in_mean.copy_(torch.as_tensor(mean, dtype=torch.float32))
-            self.in_std.copy_(torch.as_tensor(std, dtype=torch.float32))
+        _set_input_map(self, mean, std)
 
     def forward(self, observations: torch.Tensor) -> torch.Tensor:
         x = observations.float().flatten(1)
@@ -114,15 +124,12 @@ class RingLidar(BaseFeaturesExtractor):
         self.conv = torch.nn.Sequential(*layers)
         self.zoom = float(zoom)
         self.gain = OBS_DISTANCE_SCALE / self.zoom if zoom else 0.0
-        self.register_buffer("in_mean", torch.zeros(n))
-        self.register_buffer("in_std", torch.ones(n))
+        _add_input_map(self, n)
 
     def set_input_map(self, mean, std) -> None:
         """The affine map from the extractor's input to the env's units, every feature
         (``raw = x * std + mean``); ``(0, 1)`` for raw observations."""
-        with torch.no_grad():
-            self.in_mean.copy_(torch.as_tensor(mean, dtype=torch.float32))
-            self.in_std.copy_(torch.as_tensor(std, dtype=torch.float32))
+        _set_input_map(self, mean, std)
 
     def forward(self, observations: torch.Tensor) -> torch.Tensor:
         raw = observations.float().flatten(1) * self.in_std + self.in_mean
