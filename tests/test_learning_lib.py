@@ -297,12 +297,14 @@ def test_resolved_settings_read_back_to_the_same_run(tmp_path):
     parser = _parser()
     argv = ["--out", "o", "--family", "parallel", "--plan-margins", "0.2", "0",
             "--coarse-margins", "--goal-zoom", "0.5", "--labels", "restart"]  # fmt: skip
-    args = C.parse_args(parser, argv)
-    path = C.write_settings(tmp_path / "settings.toml", parser, args, note="a note")
-    again = C.parse_args(_parser(), ["--config", str(path)])
-    for k, v in vars(args).items():
-        if k not in ("config", "settings_from"):
-            assert getattr(again, k) == v, k
+    for extra in ([], ["--lidar-conv", "8", "16"]):  # list options empty (default) and set
+        args = C.parse_args(parser, argv + extra)
+        path = C.write_settings(tmp_path / "settings.toml", parser, args, note="a note")
+        again = C.parse_args(_parser(), ["--config", str(path)])
+        for k, v in vars(args).items():
+            if k not in ("config", "settings_from"):
+                assert getattr(again, k) == v, k
+        path.unlink()
 
 
 @pytest.mark.parametrize("name, program", [("bc", "train_bc"), ("dagger", "train_dagger")])

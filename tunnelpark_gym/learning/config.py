@@ -248,10 +248,10 @@ def add_fit_arguments(parser) -> None:
         "model without it, the model is widened with zero weights on the new inputs (0: off)",
     )  # fmt: skip
     net.add_argument(
-        "--lidar-conv", type=int, nargs="+", default=list(s.lidar_conv), metavar="C",
+        "--lidar-conv", type=int, nargs="*", default=list(s.lidar_conv), metavar="C",
         help="channels of circular convolutions over the lidar ring (e.g. 16 32 32; each after "
-        "the first halves the rays; tunnelpark_gym.learning.features.RingLidar); default: the "
-        "rays are flat MLP inputs",
+        "the first halves the rays; tunnelpark_gym.learning.features.RingLidar); none (the "
+        "default): the rays are flat MLP inputs",
     )  # fmt: skip
     net.add_argument(
         "--lidar-kernel", type=int, default=s.lidar_kernel, metavar="K",
