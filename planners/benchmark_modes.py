@@ -20,14 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .benchmarking import (
-    ABSENT_IS_ZERO,
-    STAGE_COLUMNS,
-    STAGE_TIMES,
-    BenchSettings,
-    CaseRow,
-    _scalar,
-)
+from .benchmarking import STAGE_COLUMNS, STAGE_TIMES, BenchSettings, CaseRow, _scalar
 from .cases import load_case, write_case
 from .datatypes import Configuration, Scenario
 from .validation import check_int, check_number, check_type
@@ -178,7 +171,7 @@ def run_case_cold(file: str, folder: str, settings: BenchSettings) -> CaseRow:
         "tf": d.get("tf"),
     }
     for k in STAGE_TIMES[settings.stage]:
-        vals[f"t_{k}"] = d["times"].get(k, 0.0 if k in ABSENT_IS_ZERO else None)
+        vals[f"t_{k}"] = d["times"].get(k)
     for k in STAGE_COLUMNS[settings.stage]:
         vals[k] = _scalar(d.get(k))
     if "n_obstacles" in vals:

@@ -42,7 +42,6 @@ __all__ = [
     "group_by_folder",
     "STAGE_COLUMNS",
     "STAGE_TIMES",
-    "ABSENT_IS_ZERO",
     "COMPARE_COLUMNS",
 ]
 
@@ -94,8 +93,6 @@ STAGE_TIMES: dict[str, tuple[str, ...]] = {
         "total",
     ),
 }
-# stage times a plan reports only when it ran (0 s otherwise)
-ABSENT_IS_ZERO = ("first_frame",)
 # --compare full-ocp (see planners.comparison.full_ocp_fields)
 COMPARE_COLUMNS = (
     "full_status",
@@ -238,7 +235,7 @@ def run_case(file: str, folder: str, settings: BenchSettings | None = None) -> C
         "tf": res.tf,
     }
     for k in STAGE_TIMES[settings.stage]:
-        vals[f"t_{k}"] = res.times.get(k, 0.0 if k in ABSENT_IS_ZERO else None)
+        vals[f"t_{k}"] = res.times.get(k)
     extra: dict = {}
     derived: dict = {"n_obstacles": len(scenario.obstacles)}
     if settings.stage == "full":

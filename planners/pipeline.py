@@ -141,9 +141,9 @@ def plan(
     absolute ``time.perf_counter()`` value) bound the whole call; the earlier one wins.
 
     Returns a :class:`PlanResult` in the scenario's own frame. ``times`` holds per-stage wall
-    seconds ("coarse", "time_course", "verify", "total"; "first_frame" when the plan in the
-    aligned frame failed and the stages' times are those of the retry in the scenario's own
-    frame); ``info`` holds ``path_length`` (m),
+    seconds ("coarse", "time_course", "verify", "total", and "first_frame": the wall time of a
+    failed plan in the aligned frame when the stages' times are those of the retry in the
+    scenario's own frame, else 0); ``info`` holds ``path_length`` (m),
     ``gear_changes``, ``min_clearance`` (m, of the verified trajectory), ``expansions``,
     ``disc_fit_fraction`` and ``coarse_path`` (the :class:`CoarsePath`, scenario frame).
     Infeasible tasks are results (START_IN_COLLISION, GOAL_IN_COLLISION, NO_COARSE_PATH,
@@ -186,9 +186,8 @@ def plan(
         info = dict(second.info)
         info["first_frame"] = {"status": res.status.value, "total": res.times.get("total")}
         # the stages' times are the second frame's; the first frame's wall time is its own entry
-        times = dict(second.times, first_frame=float(res.times.get("total", 0.0)))
-        res = replace(second, info=info, times=times)
-    return res
+        return replace(second, info=info, times=dict(second.times, first_frame=res.times["total"]))
+    return replace(res, times=dict(res.times, first_frame=0.0))
 
 
 #: failures after which :func:`plan` tries the scenario's own frame (time permitting)

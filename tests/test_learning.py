@@ -258,7 +258,6 @@ def test_goal_zoom_reads_the_goal_in_metres_through_fold_export_and_load(tmp_pat
         L.PolicySpec(goal_zoom=-1.0)
 
 
-
 def test_ring_lidar_sees_a_rotated_ring_the_same_and_keeps_its_actions_through_export(tmp_path):
     """``PolicySpec.lidar_conv``: circular convolutions over the rays (RingLidar). Rotating the
     ring by a multiple of the stride product rotates the feature maps (no seam behind the car);

@@ -62,6 +62,11 @@ class GoalZoom(BaseFeaturesExtractor):
         self.gain = OBS_DISTANCE_SCALE / self.zoom
         _add_input_map(self, len(GOAL_INDEX))
 
+    @property
+    def input_index(self) -> list[int]:
+        """The observation entries :meth:`set_input_map` maps: the goal offset."""
+        return list(GOAL_INDEX)
+
     def set_input_map(self, mean, std) -> None:
         """The affine map from the extractor's input to the env's units for the goal components
         (``raw = x * std + mean``); ``(0, 1)`` for raw observations."""
@@ -125,6 +130,11 @@ class RingLidar(BaseFeaturesExtractor):
         self.zoom = float(zoom)
         self.gain = OBS_DISTANCE_SCALE / self.zoom if zoom else 0.0
         _add_input_map(self, n)
+
+    @property
+    def input_index(self) -> list[int]:
+        """The observation entries :meth:`set_input_map` maps: all of them."""
+        return list(range(self.in_mean.shape[0]))
 
     def set_input_map(self, mean, std) -> None:
         """The affine map from the extractor's input to the env's units, every feature

@@ -227,25 +227,17 @@ def _padded(normalizer: ObsNormalizer, width: int):
 def attach_normalizer(policy, normalizer: ObsNormalizer | None) -> None:
     """Tell ``policy``'s features extractor what its input is: ``normalizer``'s output (the
     policy is being trained on standardised observations) or, with None, raw observations.
-    Only :class:`~tunnelpark_gym.learning.features.GoalZoom` and
-    :class:`~tunnelpark_gym.learning.features.RingLidar` need to know; others are left alone."""
-    from .features import GOAL_INDEX, GoalZoom, RingLidar
-
+    Only extractors with an input map (``input_index``: the observation entries it maps back to
+    the env's units; :class:`~tunnelpark_gym.learning.features.GoalZoom`,
+    :class:`~tunnelpark_gym.learning.features.RingLidar`) need to know; others are left alone."""
     ext = policy.features_extractor
-    if isinstance(ext, RingLidar):
-        if normalizer is None:
-            n = ext.in_mean.shape[0]
-            ext.set_input_map(np.zeros(n), np.ones(n))
-        else:
-            ext.set_input_map(normalizer.mean, normalizer.std)
-        return
-    if not isinstance(ext, GoalZoom):
+    index = getattr(ext, "input_index", None)
+    if index is None:
         return
     if normalizer is None:
-        ext.set_input_map(np.zeros(len(GOAL_INDEX)), np.ones(len(GOAL_INDEX)))
+        ext.set_input_map(np.zeros(len(index)), np.ones(len(index)))
     else:
-        idx = list(GOAL_INDEX)
-        ext.set_input_map(normalizer.mean[idx], normalizer.std[idx])
+        ext.set_input_map(normalizer.mean[index], normalizer.std[index])
 
 
 def fold_normalizer(policy, normalizer: ObsNormalizer) -> None:
