@@ -20,6 +20,7 @@ import sys
 from pathlib import Path
 
 from tunnelpark_gym.learning.config import add_config_argument, parse_args, write_settings
+from tunnelpark_gym.learning.curricula import START_MODES
 from tunnelpark_gym.learning.rl import (
     TRAINERS,
     VEC_KINDS,
@@ -90,8 +91,9 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     lean.add_argument("--start-radius", type=float, default=0.5, help="m: its first radius")
     lean.add_argument(
-        "--start-mode", choices=("line", "cone"), default="line",
-        help="line: between the goal and the scene's start; cone: around the goal's axis",
+        "--start-mode", choices=START_MODES, default="line",
+        help="line: between the goal and the scene's start; cone: around the goal's axis;"
+        " walk: random drivable paths out of the goal (StartCurriculum)",
     )  # fmt: skip
     lean.add_argument(
         "--start-threshold", type=float, default=0.5,

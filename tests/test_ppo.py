@@ -98,6 +98,18 @@ def test_start_curriculum_grows_the_radius_and_fades_out():
         StartCurriculum(fraction=1.5)
 
 
+def test_each_family_has_its_own_start_radius():
+    near = _NearStarts(StartCurriculum(fraction=1.0, radius_start=1.0), 4, seed=0,
+                       groups=[0, 1, 0, 1])  # fmt: skip
+    for _ in range(100):  # 200 episodes per group: group 0 parks, group 1 does not
+        near.near[:] = True
+        near.finished(np.ones(4, bool), np.array([1, 0, 1, 0], bool))
+    np.testing.assert_array_equal(near.radii, [2.0, 1.0])
+    assert near.radius == 1.0 and near.last_rate == 0.0  # the one holding back
+    with pytest.raises(ValueError, match="groups"):
+        _NearStarts(StartCurriculum(), 4, seed=0, groups=[0, 1])
+
+
 def test_near_starts_lie_near_the_goal_and_are_collision_free():
     env = TunnelParkVectorEnv(16, family="perpendicular", difficulty=0.5)
     env.reset(seed=3)
@@ -112,6 +124,30 @@ def test_near_starts_lie_near_the_goal_and_are_collision_free():
         assert abs(h) <= 0.15 * d + 1e-9 and not env.collision[i]
     np.testing.assert_array_equal(obs[moved], env.obs[moved])
     assert near.near[moved].all()
+
+
+def test_walk_starts_are_drivable_paths_out_of_the_goal():
+    env = TunnelParkVectorEnv(32, family="perpendicular", difficulty=0.5)
+    env.reset(seed=4)
+    own = env.state.copy()
+    near = _NearStarts(StartCurriculum(fraction=1.0, mode="walk"), 32, seed=2)
+    near.radius = 8.0
+    obs, moved, d0, h0 = near.restart(env, np.ones(32, bool), 1.0)
+    assert moved.size >= 16
+    for i, d, h in zip(moved, d0, h0, strict=True):
+        dx, dy = env.state[i, :2] - env.goals_pose[i, :2]
+        # a path of at most 8 m: no farther than that, never within 0.2 m, standing, free
+        assert math.hypot(dx, dy) == pytest.approx(d) and 0.2 < d <= 8.0 + 1e-9
+        assert env.state[i, 3] == 0.0 and env.state[i, 4] == 0.0 and not env.collision[i]
+        wrapped = (env.state[i, 2] - env.goal_theta[i] + math.pi) % (2 * math.pi) - math.pi
+        assert wrapped == pytest.approx(h)
+    # what the cone never gives: starts out of the bay, turned towards the aisle
+    assert ((d0 > 3.0) & (np.abs(h0) > 0.5)).any()
+    rest = np.setdiff1d(np.arange(32), moved)
+    np.testing.assert_array_equal(env.state[rest], own[rest])  # refused: the scene's start
+    np.testing.assert_array_equal(obs[moved], env.obs[moved])
+    with pytest.raises(ValueError, match="mode"):
+        StartCurriculum(mode="spiral")
 
 
 # ------------------------------------------------------------------ evaluation

@@ -15,7 +15,10 @@ import numpy as np
 
 from planners.validation import check_number
 
-__all__ = ["Shaping", "Curriculum", "StartCurriculum"]
+__all__ = ["Shaping", "Curriculum", "StartCurriculum", "START_MODES"]
+
+#: where a reverse curriculum's near-goal starts lie (:class:`StartCurriculum`)
+START_MODES = ("line", "cone", "walk")
 
 
 @dataclass(frozen=True)
@@ -70,12 +73,21 @@ class StartCurriculum:
     * ``"cone"``: the goal pose moved by ``a`` m along the goal's heading (``|a| <= radius``),
       up to ``|a| / 4`` m sideways and turned by up to ``0.15 |a|`` rad (at most pi): a cone that
       opens away from the goal (a car cannot move sideways: starts beside the goal, inside a
-      bay, need a full manoeuvre and were the hardest to learn).
+      bay, need a full manoeuvre and were the hardest to learn);
+    * ``"walk"``: the car driven away from the goal pose along a random path the car can follow
+      (moves of 0.5 m along segments of 1-4 m, each straight, at full lock or at a random
+      curvature, forwards or backwards; a move that would collide is not made and the next
+      segment goes the other way), until the path is as long as a length drawn uniformly from
+      ``[radius / 2, radius]`` or three moves per 0.5 m of ``radius`` were tried. Driven back, that path
+      parks the car, so every start is one a car can reach the goal from; the starts turn out of
+      the bay into the aisle as the radius grows, like the scenes' own starts, which the cone
+      (always pointing along the bay) never does. Uses the goal, the car model and the
+      collision test only: no planner, no demonstration.
 
     Starts that collide, or lie within 0.2 m of the goal, are refused (the scene's own start
     stays). ``radius`` starts at ``radius_start`` and grows by ``radius_step`` (up to
     ``radius_max``) whenever at least 200 near-goal episodes since the last change parked at
-    a rate of ``threshold`` or more. The share falls linearly to 0 over the last ``fade`` of
+    a rate of ``threshold`` or more; each family of a run has its own radius. The share falls linearly to 0 over the last ``fade`` of
     the updates, so training ends on the env's own starts. ``fraction`` 0: off."""
 
     fraction: float = 0.0
@@ -87,8 +99,10 @@ class StartCurriculum:
     mode: str = "line"
 
     def __post_init__(self) -> None:
-        if self.mode not in ("line", "cone"):
-            raise ValueError(f"StartCurriculum.mode must be 'line' or 'cone', got {self.mode!r}")
+        if self.mode not in START_MODES:
+            raise ValueError(
+                f"StartCurriculum.mode must be one of {START_MODES}, got {self.mode!r}"
+            )
         check_number("StartCurriculum", "fraction", self.fraction, 0.0, 1.0)
         check_number("StartCurriculum", "radius_start", self.radius_start, 0.0, 100.0, lo_open=True)
         check_number("StartCurriculum", "radius_step", self.radius_step, 0.0, 100.0)
@@ -105,27 +119,48 @@ class StartCurriculum:
 
 
 class _NearStarts:
-    """The state of a :class:`StartCurriculum` during a run."""
+    """The state of a :class:`StartCurriculum` during a run: one radius per group of cars
+    (``groups[i]`` of car i; the training loop makes one group per family, so an easy family
+    does not pull a hard one's starts out before it parks from near ones)."""
 
-    def __init__(self, spec: StartCurriculum, n: int, seed: int):
+    def __init__(self, spec: StartCurriculum, n: int, seed: int, groups=None):
         self.spec = spec
-        self.radius = spec.radius_start
+        self.group = np.zeros(n, dtype=np.int64) if groups is None else np.asarray(groups)
+        if self.group.shape != (n,) or self.group.min() < 0:
+            raise ValueError(f"_NearStarts: groups must be {n} non-negative group numbers")
+        k = int(self.group.max()) + 1
+        self.radii = np.full(k, float(spec.radius_start))
+        self.rates = np.full(k, math.nan)
         self.rng = np.random.default_rng([int(seed), 7])
         self.near = np.zeros(n, dtype=bool)
-        self.results: list[float] = []
-        self.last_rate = math.nan
+        self.results: list[list[float]] = [[] for _ in range(k)]
+
+    @property
+    def radius(self) -> float:
+        """The smallest group radius (the one that holds the curriculum back)."""
+        return float(self.radii.min())
+
+    @radius.setter
+    def radius(self, value: float) -> None:
+        self.radii[:] = float(value)
+
+    @property
+    def last_rate(self) -> float:
+        """The last near-goal success rate of the group with the smallest radius."""
+        return float(self.rates[int(np.argmin(self.radii))])
 
     def finished(self, done: np.ndarray, success: np.ndarray) -> None:
         m = done & self.near
-        if m.any():
-            self.results.extend(success[m].astype(float).tolist())
+        for i in np.flatnonzero(m):
+            self.results[self.group[i]].append(float(success[i]))
         self.near[done] = False
         sp = self.spec
-        if len(self.results) >= 200 and self.radius < sp.radius_max:
-            self.last_rate = float(np.mean(self.results))
-            if self.last_rate >= sp.threshold:
-                self.radius = min(sp.radius_max, self.radius + sp.radius_step)
-            self.results = []
+        for g, res in enumerate(self.results):
+            if len(res) >= 200 and self.radii[g] < sp.radius_max:
+                self.rates[g] = float(np.mean(res))
+                if self.rates[g] >= sp.threshold:
+                    self.radii[g] = min(sp.radius_max, self.radii[g] + sp.radius_step)
+                self.results[g] = []
 
     def restart(self, env, done: np.ndarray, share: float):
         """Move a share of the just-reset sub-envs to near-goal starts; returns (obs or None,
@@ -136,7 +171,7 @@ class _NearStarts:
         cand = cand[self.rng.random(cand.size) < share]
         if not cand.size:
             return None, cand, None, None
-        r = self.radius
+        r = self.radii[self.group[cand]]
         k = cand.size
         gx, gy, gc, gs = (env.goals_pose[cand, j] for j in range(4))
         gth = env.goal_theta[cand]
@@ -150,6 +185,8 @@ class _NearStarts:
                  np.zeros(k), np.zeros(k)]
             )  # fmt: skip
             dist, dth = lam * length, lam * turn
+        elif self.spec.mode == "walk":
+            return self._walk(env, cand, r)
         else:
             a = self.rng.uniform(-r, r, k)
             b = self.rng.uniform(-0.25, 0.25, k) * np.abs(a)
@@ -164,3 +201,69 @@ class _NearStarts:
         moved = cand[ok]
         self.near[moved] = True
         return obs, moved, dist[ok], dth[ok]
+
+    def _walk(self, env, cand: np.ndarray, radius: np.ndarray):
+        """``mode="walk"`` (the class doc): a random drivable path from the goal pose, 0.5 m
+        per move; a move that would collide is not made and starts a new segment."""
+        rng, k = self.rng, cand.size
+        veh = env.vehicle
+        kappa_max = math.tan(veh.phi_max) / veh.wheelbase
+        own = env.state[cand].copy()  # the scenes' starts, back where a walk is refused
+        x = env.goals_pose[cand, 0].astype(np.float64).copy()
+        y = env.goals_pose[cand, 1].astype(np.float64).copy()
+        th = env.goal_theta[cand].astype(np.float64).copy()
+        r = np.maximum(0.4, radius)
+        target = rng.uniform(0.5 * r, r, k)  # path length to drive: the outer half
+        done_len = np.zeros(k)
+        sign = np.where(rng.random(k) < 0.5, -1.0, 1.0)
+        kap, left = self._segment(k, kappa_max)
+        step_len = 0.5
+        for _ in range(3 * int(math.ceil(r.max() / step_len)) + 4):  # moves, blocked included
+            idx = np.flatnonzero(done_len < target - 1e-9)
+            if not idx.size:
+                break
+            ds = sign[idx] * np.minimum(step_len, target[idx] - done_len[idx])
+            kp, t0 = kap[idx], th[idx]
+            dth = kp * ds
+            small = np.abs(dth) < 1e-9
+            safe = np.where(small, 1.0, kp)
+            nx = x[idx] + np.where(small, ds * np.cos(t0), (np.sin(t0 + dth) - np.sin(t0)) / safe)
+            ny = y[idx] + np.where(small, ds * np.sin(t0), (np.cos(t0) - np.cos(t0 + dth)) / safe)
+            nth = t0 + dth
+            zeros = np.zeros(idx.size)
+            _, ok = env.restart(cand[idx], np.column_stack([nx, ny, nth, zeros, zeros]))
+            go, stop = idx[ok], idx[~ok]
+            x[go], y[go], th[go] = nx[ok], ny[ok], nth[ok]
+            done_len[go] += np.abs(ds[ok])
+            left[go] -= np.abs(ds[ok])
+            # a blocked move, or a finished segment: a new segment (the other way if blocked)
+            sign[stop] = -sign[stop]
+            new = np.concatenate([stop, go[left[go] <= 0]])
+            if new.size:
+                kap[new], left[new] = self._segment(new.size, kappa_max)
+                turn = go[left[go] <= 0]
+                sign[turn] = np.where(rng.random(turn.size) < 0.5, -1.0, 1.0)
+        gx, gy = env.goals_pose[cand, 0], env.goals_pose[cand, 1]
+        dist = np.hypot(x - gx, y - gy)
+        dth = np.mod(th - env.goal_theta[cand] + math.pi, 2 * math.pi) - math.pi
+        keep = dist > 0.2
+        if not keep.all():
+            env.restart(cand[~keep], own[~keep])
+        states = np.column_stack([x, y, th, np.zeros(k), np.zeros(k)])[keep]
+        cand, dist, dth = cand[keep], dist[keep], dth[keep]
+        obs, ok = env.restart(cand, states)
+        moved = cand[ok]
+        self.near[moved] = True
+        return obs, moved, dist[ok], dth[ok]
+
+    def _segment(self, k: int, kappa_max: float):
+        """k new walk segments: curvature 0, full lock either way or uniform (a third each),
+        length 1..4 m."""
+        rng = self.rng
+        kind = rng.integers(0, 3, k)
+        kap = np.where(
+            kind == 0, 0.0,
+            np.where(kind == 1, kappa_max * np.where(rng.random(k) < 0.5, -1.0, 1.0),
+                     rng.uniform(-kappa_max, kappa_max, k)),
+        )  # fmt: skip
+        return kap, rng.uniform(1.0, 4.0, k)

@@ -252,7 +252,8 @@ def train_lean_ppo(
     shp = cfg.shaping
     phi = shp.potential(info["distance"], info["heading_error"], info["speed"])
     scaler = _RunningStd(n, cfg.gamma) if cfg.normalize_reward else None
-    near = _NearStarts(cfg.starts, n, seed)
+    uniq = list(dict.fromkeys(families))
+    near = _NearStarts(cfg.starts, n, seed, groups=[uniq.index(f) for f in fams])
     D = obs.shape[1]
     b_obs = torch.zeros((T, n, D))
     b_act = torch.zeros((T, n, 2))
@@ -373,6 +374,9 @@ def train_lean_ppo(
                 if share > 0:  # the reverse curriculum's state, beside the validation
                     row["start_radius"] = near.radius
                     row["near_success"] = near.last_rate
+                    for g, f in enumerate(uniq):
+                        row[f"start_radius_{f}"] = float(near.radii[g])
+                        row[f"near_success_{f}"] = float(near.rates[g])
                 rows.append(row)
                 _write_csv(out / "eval.csv", rows)
                 model.num_timesteps = steps
@@ -519,6 +523,7 @@ def _update(policy, ref, opt, cfg: LeanPPOConfig, b_obs, b_act, b_logp, adv, ret
 
 
 def _validate(policy, families, target_d, train_d, seeds, steps, elapsed) -> dict[str, Any]:
+    families = tuple(dict.fromkeys(families))  # a family listed twice weights training only
     res = evaluate_batched(policy, families, target_d, seeds)
     row: dict[str, Any] = {
         "timesteps": steps,

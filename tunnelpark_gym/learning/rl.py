@@ -35,6 +35,7 @@ import numpy as np
 from planners.validation import check_choice, check_int, check_number
 from tunnelpark_gym import MAX_EPISODE_STEPS
 
+from .curricula import START_MODES
 from .data import data_seeds, train_env_seed
 from .model import load_ppo
 
@@ -131,7 +132,7 @@ class RLConfig:
         check_number(own, "start_share", self.start_share, 0.0, 1.0)
         check_number(own, "start_radius", self.start_radius, 0.0, 100.0, lo_open=True)
         check_number(own, "start_threshold", self.start_threshold, 0.0, 1.0)
-        check_choice(own, "start_mode", self.start_mode, ("line", "cone"))
+        check_choice(own, "start_mode", self.start_mode, START_MODES)
         if self.difficulty_start is not None:
             check_number(own, "difficulty_start", self.difficulty_start, 0.0, 1.0)
         object.__setattr__(self, "net_arch", tuple(self.net_arch))
