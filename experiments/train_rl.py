@@ -80,6 +80,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="weight of the progress shaping Phi(s') - Phi(s) (0: the env's reward only)",
     )  # fmt: skip
     lean.add_argument(
+        "--shaping-lateral", type=float, default=0.0,
+        help="the potential's weight (per m) of the car's offset sideways off the goal's axis",
+    )  # fmt: skip
+    lean.add_argument(
         "--difficulty-start", type=float, default=None,
         help="difficulty curriculum: start here, step up 0.1 at each validation whose success "
         "reaches --curriculum-threshold, up to --difficulty",

@@ -98,6 +98,21 @@ def test_start_curriculum_grows_the_radius_and_fades_out():
         StartCurriculum(fraction=1.5)
 
 
+def test_lateral_shaping_pays_for_lining_up_with_the_goal_axis():
+    goal = np.array([[1.0, 2.0, 0.0, 1.0]])  # at (1, 2), heading +y
+    # 1 m to the goal's right (-x in the world) is y = +1 in the goal frame
+    assert Shaping.lateral_offset(np.array([[0.0, 2.0]]), goal)[0] == pytest.approx(1.0)
+    assert Shaping.lateral_offset(np.array([[1.0, -3.0]]), goal)[0] == pytest.approx(0.0)
+    shp = Shaping(lateral=2.0)
+    # the same distance, on the axis or beside it: the potential differs by lateral |y|
+    on_axis = shp.potential(1.0, 0.0, 0.0, 0.0)
+    beside = shp.potential(1.0, 0.0, 0.0, 1.0)
+    assert on_axis - beside == pytest.approx(2.0)
+    assert Shaping().potential(1.0, 0.0, 0.0, 5.0) == Shaping().potential(1.0, 0.0, 0.0)
+    with pytest.raises(ValueError, match="lateral"):
+        Shaping(lateral=-1.0)
+
+
 def test_each_family_has_its_own_start_radius():
     near = _NearStarts(StartCurriculum(fraction=1.0, radius_start=1.0), 4, seed=0,
                        groups=[0, 1, 0, 1])  # fmt: skip

@@ -23,26 +23,40 @@ START_MODES = ("line", "cone", "walk")
 
 @dataclass(frozen=True)
 class Shaping:
-    """The potential ``Phi(s) = -(position d + heading |e| + speed |v| / (1 + d))`` (d in m, e
-    the wrapped heading error in rad, v in m/s), added as ``scale (gamma Phi(s') - Phi(s))``.
-    ``scale`` 0 switches shaping off."""
+    """The potential ``Phi(s) = -(position d + lateral |y| + heading |e| + speed |v| / (1 + d))``
+    (d in m; y the car's P sideways off the goal's axis, in m, i.e. its y in the goal frame; e
+    the wrapped heading error in rad; v in m/s), added as ``scale (Phi(s') - Phi(s))``.
+    ``lateral`` > 0 pays for lining up with the goal's axis first: in front of a bay, on the
+    kerb line of a slot, where a car must be before it drives in (a car cannot move sideways
+    once inside). ``scale`` 0 switches shaping off."""
 
     scale: float = 1.0
     position: float = 1.0
     heading: float = 1.0
     speed: float = 0.5
+    lateral: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("scale", "position", "heading", "speed"):
+        for name in ("scale", "position", "heading", "speed", "lateral"):
             check_number("Shaping", name, getattr(self, name), lo=0.0)
 
-    def potential(self, distance, heading_error, speed) -> np.ndarray:
+    def potential(self, distance, heading_error, speed, lateral=0.0) -> np.ndarray:
         d = np.asarray(distance, dtype=np.float64)
         return -(
             self.position * d
+            + self.lateral * np.abs(np.asarray(lateral, dtype=np.float64))
             + self.heading * np.abs(np.asarray(heading_error, dtype=np.float64))
             + self.speed * np.asarray(speed, dtype=np.float64) / (1.0 + d)
         )
+
+    @staticmethod
+    def lateral_offset(state, goal_pose) -> np.ndarray:
+        """y of the cars' P in their goals' frames (m): ``state`` (n, >= 2) [x, y, ...],
+        ``goal_pose`` (n, 4) [x, y, cos, sin]."""
+        st = np.asarray(state, dtype=np.float64)
+        g = np.asarray(goal_pose, dtype=np.float64)
+        dx, dy = st[:, 0] - g[:, 0], st[:, 1] - g[:, 1]
+        return g[:, 2] * dy - g[:, 3] * dx
 
 
 @dataclass(frozen=True)

@@ -250,7 +250,9 @@ def train_lean_ppo(
     env = TunnelParkVectorEnv(n, family=fams, difficulty=train_d, max_episode_steps=limit)
     obs, info = env.reset(seed=train_env_seed(seed))  # data seeds, never evaluation seeds
     shp = cfg.shaping
-    phi = shp.potential(info["distance"], info["heading_error"], info["speed"])
+    lat = shp.lateral_offset  # y in the goal frame (0 weight: shaping without it)
+    phi = shp.potential(info["distance"], info["heading_error"], info["speed"],
+                        lat(info["state"], env.goals_pose))  # fmt: skip
     scaler = _RunningStd(n, cfg.gamma) if cfg.normalize_reward else None
     uniq = list(dict.fromkeys(families))
     near = _NearStarts(cfg.starts, n, seed, groups=[uniq.index(f) for f in fams])
@@ -293,6 +295,7 @@ def train_lean_ppo(
                     act, val, logp = policy(o)
                 tb_ = time.perf_counter()
                 a = act.numpy()
+                goals = env.goals_pose.copy()  # the finished episodes' goals, before resets
                 obs, rew, term, trunc, info = env.step(np.clip(a, -1.0, 1.0))
                 tc = time.perf_counter()
                 t_net += tb_ - ta
@@ -301,12 +304,20 @@ def train_lean_ppo(
                 d_next = _final_rows(info, "distance", done, info["distance"])
                 h_next = _final_rows(info, "heading_error", done, info["heading_error"])
                 v_next = _final_rows(info, "speed", done, info["speed"])
-                phi_next = shp.potential(d_next, h_next, v_next)
+                s_next = np.asarray(info["state"], dtype=np.float64).copy()
+                if done.any():
+                    s_next[done] = np.asarray(info["final_info"]["state"], dtype=np.float64)[done]
+                phi_next = shp.potential(d_next, h_next, v_next, lat(s_next, goals))
                 r = rew.astype(np.float64) + shp.scale * (phi_next - phi)
-                phi = np.where(
-                    done, shp.potential(info["distance"], info["heading_error"], info["speed"]),
-                    phi_next,
-                )  # fmt: skip
+                if done.any():
+                    phi = np.where(
+                        done,
+                        shp.potential(info["distance"], info["heading_error"], info["speed"],
+                                      lat(info["state"], env.goals_pose)),
+                        phi_next,
+                    )  # fmt: skip
+                else:
+                    phi = phi_next
                 ep_return += rew
                 if done.any():
                     fin = info["final_info"]
@@ -319,7 +330,10 @@ def train_lean_ppo(
                     new_obs, moved, d0, h0 = near.restart(env, done, share)
                     if new_obs is not None:
                         obs = new_obs
-                        phi[moved] = shp.potential(d0, h0, np.zeros(moved.size))
+                        phi[moved] = shp.potential(
+                            d0, h0, np.zeros(moved.size),
+                            lat(env.state[moved], env.goals_pose[moved]),
+                        )  # fmt: skip
                 if scaler is not None:
                     scaler.update(r, done)
                     r = r / scaler.std

@@ -93,6 +93,7 @@ class RLConfig:
     minibatch: int = 4096
     ent_coef: float = 0.0
     shaping: float = 1.0
+    shaping_lateral: float = 0.0
     difficulty_start: float | None = None
     curriculum_threshold: float = 0.6
     start_share: float = 0.0
@@ -126,7 +127,7 @@ class RLConfig:
         check_int(own, "epochs", self.epochs, lo=1)
         check_int(own, "minibatch", self.minibatch, lo=1)
         check_int(own, "value_warmup", self.value_warmup, lo=0)
-        for name in ("ent_coef", "shaping", "anchor"):
+        for name in ("ent_coef", "shaping", "shaping_lateral", "anchor"):
             check_number(own, name, getattr(self, name), lo=0.0)
         check_number(own, "curriculum_threshold", self.curriculum_threshold, 0.0, 1.0)
         check_number(own, "start_share", self.start_share, 0.0, 1.0)
@@ -453,7 +454,7 @@ def _train_lean(args: RLConfig, command: str, out: Path) -> dict[str, Any]:
         eval_every=max(1, args.eval_freq // per_update),
         eval_episodes=args.eval_episodes,
         threads=args.threads,
-        shaping=Shaping(scale=args.shaping),
+        shaping=Shaping(scale=args.shaping, lateral=args.shaping_lateral),
         curriculum=Curriculum(start=args.difficulty_start, threshold=args.curriculum_threshold),
         starts=StartCurriculum(
             fraction=args.start_share,
