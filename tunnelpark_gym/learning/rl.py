@@ -302,6 +302,12 @@ def plot_success_curve(rows: list[dict[str, float]], path: Path, title: str) -> 
     ax = fig.subplots()
     x = [r["timesteps"] for r in rows]
     ax.plot(x, [100 * r["success_rate"] for r in rows], "o-", label="success rate")
+    fams = [k[len("success_"):] for k in rows[0] if k.startswith("success_")
+            and k not in ("success_rate", "success_train_difficulty")]  # fmt: skip
+    if len(fams) > 1:  # one thin line per family beside the mean
+        for j, f in enumerate(fams):
+            ax.plot(x, [100 * r.get(f"success_{f}", math.nan) for r in rows], ":",
+                    color=f"C{j + 2}", lw=1.2, label=f)  # fmt: skip
     ax.set_xlabel("environment steps")
     ax.set_ylabel("success rate (%)")
     ax.set_ylim(-2, 102)
