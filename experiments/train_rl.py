@@ -104,6 +104,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="the radius grows by 1 m when the near-goal episodes park at this rate",
     )  # fmt: skip
     lean.add_argument(
+        "--start-shrink-below", type=float, default=0.0,
+        help="... and shrinks by 1 m when they park below this rate (0: never)",
+    )  # fmt: skip
+    lean.add_argument(
         "--anchor", type=float, default=0.0,
         help="weight of KL(initial policy || policy): keeps a fine-tuned --init policy close",
     )  # fmt: skip

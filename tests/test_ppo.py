@@ -123,6 +123,24 @@ def test_each_family_has_its_own_start_radius():
     assert near.radius == 1.0 and near.last_rate == 0.0  # the one holding back
     with pytest.raises(ValueError, match="groups"):
         _NearStarts(StartCurriculum(), 4, seed=0, groups=[0, 1])
+    # with shrink_below, a family that stops parking gets nearer starts again
+    spec = StartCurriculum(fraction=1.0, radius_start=1.0, threshold=0.6, shrink_below=0.3)
+    near = _NearStarts(spec, 2, seed=0)
+    near.radius = 3.0
+    for _ in range(100):
+        near.near[:] = True
+        near.finished(np.ones(2, bool), np.array([1, 0], bool))  # 50 %: between, it stays
+    assert near.radius == 3.0
+    for _ in range(200):  # 400 episodes at 0 %: two batches, two steps in
+        near.near[:] = True
+        near.finished(np.ones(2, bool), np.zeros(2, bool))
+    assert near.radius == 1.0
+    for _ in range(100):
+        near.near[:] = True
+        near.finished(np.ones(2, bool), np.zeros(2, bool))
+    assert near.radius == 1.0  # never below the first radius
+    with pytest.raises(ValueError, match="shrink_below"):
+        StartCurriculum(threshold=0.5, shrink_below=0.6)
 
 
 def test_near_starts_lie_near_the_goal_and_are_collision_free():

@@ -101,7 +101,9 @@ class StartCurriculum:
     Starts that collide, or lie within 0.2 m of the goal, are refused (the scene's own start
     stays). ``radius`` starts at ``radius_start`` and grows by ``radius_step`` (up to
     ``radius_max``) whenever at least 200 near-goal episodes since the last change parked at
-    a rate of ``threshold`` or more; each family of a run has its own radius. The share falls linearly to 0 over the last ``fade`` of
+    a rate of ``threshold`` or more, and shrinks by a step (down to ``radius_start``) when they
+    parked at a rate below ``shrink_below`` (0: never; a radius that only grows ratchets out on
+    the binomial noise of its batches); each family of a run has its own radius. The share falls linearly to 0 over the last ``fade`` of
     the updates, so training ends on the env's own starts. ``fraction`` 0: off."""
 
     fraction: float = 0.0
@@ -109,6 +111,7 @@ class StartCurriculum:
     radius_step: float = 1.0
     radius_max: float = 20.0
     threshold: float = 0.5
+    shrink_below: float = 0.0
     fade: float = 0.25
     mode: str = "line"
 
@@ -122,6 +125,7 @@ class StartCurriculum:
         check_number("StartCurriculum", "radius_step", self.radius_step, 0.0, 100.0)
         check_number("StartCurriculum", "radius_max", self.radius_max, 0.0, 100.0, lo_open=True)
         check_number("StartCurriculum", "threshold", self.threshold, 0.0, 1.0)
+        check_number("StartCurriculum", "shrink_below", self.shrink_below, 0.0, self.threshold)
         check_number("StartCurriculum", "fade", self.fade, 0.0, 1.0)
 
     def share(self, update: int, updates: int) -> float:
@@ -174,6 +178,8 @@ class _NearStarts:
                 self.rates[g] = float(np.mean(res))
                 if self.rates[g] >= sp.threshold:
                     self.radii[g] = min(sp.radius_max, self.radii[g] + sp.radius_step)
+                elif self.rates[g] < sp.shrink_below:
+                    self.radii[g] = max(sp.radius_start, self.radii[g] - sp.radius_step)
                 self.results[g] = []
 
     def restart(self, env, done: np.ndarray, share: float):

@@ -99,6 +99,7 @@ class RLConfig:
     start_share: float = 0.0
     start_radius: float = 0.5
     start_threshold: float = 0.5
+    start_shrink_below: float = 0.0
     start_mode: str = "line"
     anchor: float = 0.0
     value_warmup: int = 0
@@ -133,6 +134,7 @@ class RLConfig:
         check_number(own, "start_share", self.start_share, 0.0, 1.0)
         check_number(own, "start_radius", self.start_radius, 0.0, 100.0, lo_open=True)
         check_number(own, "start_threshold", self.start_threshold, 0.0, 1.0)
+        check_number(own, "start_shrink_below", self.start_shrink_below, 0.0, self.start_threshold)
         check_choice(own, "start_mode", self.start_mode, START_MODES)
         if self.difficulty_start is not None:
             check_number(own, "difficulty_start", self.difficulty_start, 0.0, 1.0)
@@ -466,6 +468,7 @@ def _train_lean(args: RLConfig, command: str, out: Path) -> dict[str, Any]:
             fraction=args.start_share,
             radius_start=args.start_radius,
             threshold=args.start_threshold,
+            shrink_below=args.start_shrink_below,
             mode=args.start_mode,
         ),
     )
