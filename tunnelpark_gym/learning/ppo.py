@@ -12,7 +12,8 @@ keeps the same pieces, in tensors:
   entropy bonus, global gradient clipping, linear learning-rate decay: PPO as in SB3 and
   CleanRL; a truncated episode bootstraps from the value of its final observation;
 * :class:`~tunnelpark_gym.learning.curricula.Shaping`: the progress ``Phi(s') - Phi(s)`` of a
-  potential of the goal distance, heading error and speed (not ``gamma Phi(s') - Phi(s)``,
+  potential of the goal distance, heading error, speed and (optionally) the offset sideways
+  off the goal's axis (not ``gamma Phi(s') - Phi(s)``,
   which with ``gamma < 1`` pays for standing far from the goal), from the env's infos, added
   to the env's reward; then the reward is divided by a running standard deviation of the
   discounted return (as SB3's ``VecNormalize``);
@@ -21,7 +22,7 @@ keeps the same pieces, in tensors:
   updates that fit the value net only, on the starting policy's own returns, before the
   policy moves;
 * :mod:`~tunnelpark_gym.learning.curricula`: the difficulty curriculum and the reverse
-  curriculum of starts near the goal;
+  curriculum of starts near the goal (one radius per family);
 * validation every ``eval_every`` updates on fixed validation seeds (never test seeds),
   all episodes at once in one batched env (:func:`evaluate_batched`).
 
