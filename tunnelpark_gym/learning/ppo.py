@@ -141,7 +141,8 @@ class _RunningStd:
 
 
 def _final_rows(info: dict, key: str, done: np.ndarray, current: np.ndarray) -> np.ndarray:
-    """``current`` with the finished sub-envs' entries taken from ``info["final_info"]``."""
+    """``current`` with the finished sub-envs' entries (rows, for 2-D keys such as ``state``)
+    taken from ``info["final_info"]``."""
     out = np.array(current, dtype=np.float64, copy=True)
     if done.any():
         out[done] = np.asarray(info["final_info"][key], dtype=np.float64)[done]
@@ -251,9 +252,12 @@ def train_lean_ppo(
     env = TunnelParkVectorEnv(n, family=fams, difficulty=train_d, max_episode_steps=limit)
     obs, info = env.reset(seed=train_env_seed(seed))  # data seeds, never evaluation seeds
     shp = cfg.shaping
-    lat = shp.lateral_offset  # y in the goal frame (0 weight: shaping without it)
-    phi = shp.potential(info["distance"], info["heading_error"], info["speed"],
-                        lat(info["state"], env.goals_pose))  # fmt: skip
+
+    def potential(d, h, v, states, goals):  # Phi of cars in these states, towards these goals
+        return shp.potential(d, h, v, shp.lateral_offset(states, goals))
+
+    phi = potential(info["distance"], info["heading_error"], info["speed"], info["state"],
+                    env.goals_pose)  # fmt: skip
     scaler = _RunningStd(n, cfg.gamma) if cfg.normalize_reward else None
     uniq = list(dict.fromkeys(families))
     near = _NearStarts(cfg.starts, n, seed, groups=[uniq.index(f) for f in fams])
@@ -305,20 +309,15 @@ def train_lean_ppo(
                 d_next = _final_rows(info, "distance", done, info["distance"])
                 h_next = _final_rows(info, "heading_error", done, info["heading_error"])
                 v_next = _final_rows(info, "speed", done, info["speed"])
-                s_next = np.asarray(info["state"], dtype=np.float64).copy()
-                if done.any():
-                    s_next[done] = np.asarray(info["final_info"]["state"], dtype=np.float64)[done]
-                phi_next = shp.potential(d_next, h_next, v_next, lat(s_next, goals))
+                s_next = _final_rows(info, "state", done, info["state"])
+                phi_next = potential(d_next, h_next, v_next, s_next, goals)
                 r = rew.astype(np.float64) + shp.scale * (phi_next - phi)
-                if done.any():
-                    phi = np.where(
-                        done,
-                        shp.potential(info["distance"], info["heading_error"], info["speed"],
-                                      lat(info["state"], env.goals_pose)),
-                        phi_next,
-                    )  # fmt: skip
-                else:
-                    phi = phi_next
+                phi = np.where(
+                    done,
+                    potential(info["distance"], info["heading_error"], info["speed"],
+                              info["state"], env.goals_pose),
+                    phi_next,
+                )  # fmt: skip
                 ep_return += rew
                 if done.any():
                     fin = info["final_info"]
@@ -331,10 +330,8 @@ def train_lean_ppo(
                     new_obs, moved, d0, h0 = near.restart(env, done, share)
                     if new_obs is not None:
                         obs = new_obs
-                        phi[moved] = shp.potential(
-                            d0, h0, np.zeros(moved.size),
-                            lat(env.state[moved], env.goals_pose[moved]),
-                        )  # fmt: skip
+                        phi[moved] = potential(d0, h0, np.zeros(moved.size),
+                                               env.state[moved], env.goals_pose[moved])  # fmt: skip
                 if scaler is not None:
                     scaler.update(r, done)
                     r = r / scaler.std
