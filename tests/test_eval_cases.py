@@ -219,3 +219,27 @@ def test_report_bad_input_names_it(tmp_path):
     with pytest.raises(SystemExit, match=r"difficulties must be in \[0, 1\]"):
         report.main([*base, "--difficulties", "0.5", "1.5"])
     assert not (tmp_path / "r").exists()  # nothing written before the input is good
+
+
+def test_one_success_curve_reader_and_plotter(tmp_path):
+    from tunnelpark_gym.learning import tables
+
+    csv_path = tmp_path / "eval.csv"
+    csv_path.write_text(
+        "timesteps,success_rate,mean_reward,success_perpendicular,success_parallel,start_radius\n"
+        "0,0.0,-40,0.0,0.0,\n2000,0.5,-1,0.25,0.75,2.5\n"
+    )
+    rows = tables.read_curve_rows(csv_path)
+    assert rows[1]["success_parallel"] == 0.75 and math.isnan(rows[0]["start_radius"])
+    assert tables.read_curve(csv_path) == [(0.0, 0.0), (2000.0, 0.5)]
+    png = tmp_path / "curve.png"
+    tables.plot_rl_curve(csv_path, png, "t")  # per-family lines and the return axis
+    assert png.stat().st_size > 1000
+    bare = tmp_path / "bare.csv"  # the curve of a run without returns still draws
+    bare.write_text("timesteps,success_rate\n0,0.1\n")
+    tables.plot_rl_curve(bare, tmp_path / "bare.png", "t")
+    assert (tmp_path / "bare.png").stat().st_size > 1000
+    gap = tmp_path / "gap.csv"
+    gap.write_text("timesteps,success_rate\n0,\n")
+    with pytest.raises(ValueError, match="gap.csv: a timesteps or success_rate cell is empty"):
+        tables.read_curve(gap)

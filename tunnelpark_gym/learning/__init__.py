@@ -157,7 +157,6 @@ _WHERE: dict[str, str] = {
     "FamilyMix": "rl",
     "make_vec_env": "rl",
     "train": "rl",
-    "plot_success_curve": "rl",
     # ppo: the lean PPO loop on the batched env
     "LeanPPOConfig": "ppo",
     "Shaping": "curricula",
@@ -169,6 +168,7 @@ _WHERE: dict[str, str] = {
     "success_table": "tables",
     "generalisation_table": "tables",
     "plot_rl_curve": "tables",
+    "plot_success_curve": "tables",
     "train_lean_ppo": "ppo",
     # config: CLI options and TOML run settings
     "add_config_argument": "config",

@@ -230,7 +230,7 @@ def train_lean_ppo(
 
     from tunnelpark_gym.vector import TunnelParkVectorEnv
 
-    from .rl import plot_success_curve
+    from .tables import plot_success_curve
 
     if cfg.threads:
         torch.set_num_threads(cfg.threads)

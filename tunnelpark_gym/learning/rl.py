@@ -38,6 +38,7 @@ from tunnelpark_gym import MAX_EPISODE_STEPS
 from .curricula import START_MODES
 from .data import data_seeds, train_env_seed
 from .model import load_ppo
+from .tables import plot_success_curve
 
 __all__ = [
     "VEC_KINDS",
@@ -295,32 +296,6 @@ class SuccessCurve:
                     self._evaluate()
 
         return _Callback()
-
-
-def plot_success_curve(rows: list[dict[str, float]], path: Path, title: str) -> None:
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(6.5, 3.8), layout="constrained")
-    ax = fig.subplots()
-    x = [r["timesteps"] for r in rows]
-    ax.plot(x, [100 * r["success_rate"] for r in rows], "o-", label="success rate")
-    fams = [k[len("success_"):] for k in rows[0] if k.startswith("success_")
-            and k not in ("success_rate", "success_train_difficulty")]  # fmt: skip
-    if len(fams) > 1:  # one thin line per family beside the mean
-        for j, f in enumerate(fams):
-            ax.plot(x, [100 * r.get(f"success_{f}", math.nan) for r in rows], ":",
-                    color=f"C{j + 2}", lw=1.2, label=f)  # fmt: skip
-    ax.set_xlabel("environment steps")
-    ax.set_ylabel("success rate (%)")
-    ax.set_ylim(-2, 102)
-    ax.grid(alpha=0.3)
-    ax2 = ax.twinx()
-    ax2.plot(x, [r["mean_reward"] for r in rows], "s--", color="C1", alpha=0.6, label="return")
-    ax2.set_ylabel("mean episode return")
-    lines = ax.get_lines() + ax2.get_lines()
-    ax.legend(lines, [ln.get_label() for ln in lines], fontsize=8, loc="upper left")
-    ax.set_title(title)
-    fig.savefig(path, dpi=110)
 
 
 def train(args: RLConfig, command: str) -> dict[str, Any]:

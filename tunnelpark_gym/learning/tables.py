@@ -20,7 +20,9 @@ __all__ = [
     "wilson_interval",
     "plot_success",
     "plot_rl_curve",
+    "plot_success_curve",
     "read_curve",
+    "read_curve_rows",
 ]
 
 
@@ -128,8 +130,9 @@ def plot_success(
     fig.savefig(path, dpi=120)
 
 
-def read_curve(path: Path) -> list[tuple[float, float]]:
-    """(timesteps, success_rate) rows of a ``train_rl`` ``eval.csv``; errors name the file."""
+def read_curve_rows(path: Path) -> list[dict[str, float]]:
+    """The rows of a ``train_rl`` ``eval.csv`` as floats (an empty cell is NaN); it must
+    hold ``timesteps`` and ``success_rate``. Errors name the file."""
     try:
         with open(path, newline="") as fh:
             reader = csv.DictReader(fh)
@@ -137,35 +140,61 @@ def read_curve(path: Path) -> list[tuple[float, float]]:
             missing = [c for c in ("timesteps", "success_rate") if c not in fields]
             if missing:
                 raise ValueError(f"{path}: no column {missing[0]!r} (columns: {fields})")
-            pts = [(float(r["timesteps"]), float(r["success_rate"])) for r in reader]
+            rows = [{k: float(v) if v not in ("", None) else math.nan for k, v in r.items()}
+                    for r in reader]  # fmt: skip
     except (OSError, UnicodeDecodeError) as exc:
         raise ValueError(f"{path} cannot be read: {exc}") from None
     except (TypeError, ValueError) as exc:
         if str(exc).startswith(str(path)):
             raise
         raise ValueError(f"{path}: a value is not a number ({exc})") from None
-    if not pts:
+    if not rows:
         raise ValueError(f"{path} holds no evaluation rows")
-    return pts
+    if any(math.isnan(r["timesteps"]) or math.isnan(r["success_rate"]) for r in rows):
+        raise ValueError(f"{path}: a timesteps or success_rate cell is empty")
+    return rows
 
 
-def plot_rl_curve(csv_path: Path, path: Path, title: str) -> None:
-    """Success rate (%) against environment steps from a ``train_rl`` ``eval.csv``."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
+def read_curve(path: Path) -> list[tuple[float, float]]:
+    """(timesteps, success_rate) rows of a ``train_rl`` ``eval.csv``; errors name the file."""
+    return [(r["timesteps"], r["success_rate"]) for r in read_curve_rows(path)]
+
+
+def plot_success_curve(rows: Sequence[dict[str, float]], path: Path, title: str) -> None:
+    """The success-vs-steps curve of evaluation rows (``train_rl``'s ``eval.csv``): the
+    mean success, one thin line per family where there are several, and the mean return on
+    a second axis where the rows have it."""
     from matplotlib.figure import Figure
 
-    pts = read_curve(csv_path)
-    fig = Figure(figsize=(6.5, 3.8))
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot(111)
-    ax.plot([x for x, _ in pts], [100 * y for _, y in pts], "o-")
+    fig = Figure(figsize=(6.5, 3.8), layout="constrained")
+    ax = fig.subplots()
+    x = [r["timesteps"] for r in rows]
+    ax.plot(x, [100 * r["success_rate"] for r in rows], "o-", label="success rate")
+    fams = [k[len("success_"):] for k in rows[0] if k.startswith("success_")
+            and k not in ("success_rate", "success_train_difficulty")]  # fmt: skip
+    if len(fams) > 1:  # one thin line per family beside the mean
+        for j, f in enumerate(fams):
+            ax.plot(x, [100 * r.get(f"success_{f}", math.nan) for r in rows], ":",
+                    color=f"C{j + 2}", lw=1.2, label=f)  # fmt: skip
     ax.set_xlabel("environment steps")
     ax.set_ylabel("success rate (%)")
     ax.set_ylim(-2, 102)
     ax.grid(alpha=0.3)
+    lines = ax.get_lines()
+    if all("mean_reward" in r for r in rows):
+        ax2 = ax.twinx()
+        ax2.plot(x, [r["mean_reward"] for r in rows], "s--", color="C1", alpha=0.6,
+                 label="return")  # fmt: skip
+        ax2.set_ylabel("mean episode return")
+        lines = lines + ax2.get_lines()
+    ax.legend(lines, [ln.get_label() for ln in lines], fontsize=8, loc="upper left")
     ax.set_title(title)
-    fig.tight_layout()
     fig.savefig(path, dpi=110)
+
+
+def plot_rl_curve(csv_path: Path, path: Path, title: str) -> None:
+    """:func:`plot_success_curve` of a ``train_rl`` ``eval.csv``."""
+    plot_success_curve(read_curve_rows(csv_path), path, title)
 
 
 def _wilson(p: float, n: int, z: float = 1.96) -> tuple[float, float]:
