@@ -108,6 +108,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="... and shrinks by 1 m when they park below this rate (0: never)",
     )  # fmt: skip
     lean.add_argument(
+        "--start-per-kind", action="store_true",
+        help="one start radius per kind of scene (forward-in and reverse-in bays apart), "
+             "not per family",
+    )  # fmt: skip
+    lean.add_argument(
         "--anchor", type=float, default=0.0,
         help="weight of KL(initial policy || policy): keeps a fine-tuned --init policy close",
     )  # fmt: skip

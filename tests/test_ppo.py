@@ -11,6 +11,7 @@ import pytest
 import torch
 
 import tunnelpark_gym  # noqa: F401  (registers the envs)
+from tunnelpark_gym.learning.curricula import scene_kind
 from tunnelpark_gym.learning.model import PolicySpec, make_ppo
 from tunnelpark_gym.learning.ppo import (
     LeanPPOConfig,
@@ -143,6 +144,37 @@ def test_each_family_has_its_own_start_radius():
         StartCurriculum(threshold=0.5, shrink_below=0.6)
 
 
+def test_scene_kind_splits_forward_and_reverse_bays_only():
+    assert scene_kind("perpendicular:forward:bay=2.99m:aisle=7.58m") == "perpendicular:forward"
+    assert scene_kind("perpendicular:reverse:bay=2.94m") == "perpendicular:reverse"
+    assert scene_kind("parallel:slot=6.92m:road=5.75m") == "parallel"
+    assert scene_kind("angled:alpha=53deg:bay=3.09m") == "angled"
+    assert scene_kind("lot") == "lot" and scene_kind("Case1.csv") == "Case1.csv"
+
+
+def test_per_kind_start_radius_follows_the_scene_each_car_started_in():
+    env = TunnelParkVectorEnv(24, family=["perpendicular"] * 12 + ["parallel"] * 12,
+                              difficulty=0.5)  # fmt: skip
+    env.reset(seed=5)
+    kinds = [scene_kind(x) for x in env.scenario_names]
+    assert {"perpendicular:forward", "perpendicular:reverse", "parallel"} == set(kinds)
+    spec = StartCurriculum(fraction=1.0, radius_start=1.0, mode="walk", per_kind=True)
+    near = _NearStarts(spec, 24, seed=0, groups=[0] * 12 + [1] * 12, labels=["a", "b"])
+    assert near.labels == [] and near.radius == 1.0 and math.isnan(near.last_rate)
+    near.restart(env, np.ones(24, bool), 1.0)
+    assert sorted(near.labels) == sorted(set(kinds))
+    assert [near.labels[g] for g in near.group] == kinds
+    # forward-in cars park, the others do not: only forward-in bays get farther starts
+    fwd = np.array([k == "perpendicular:forward" for k in kinds])
+    for _ in range(400):
+        near.near[:] = True
+        near.finished(np.ones(24, bool), fwd)
+    radii = dict(zip(near.labels, near.radii, strict=True))
+    assert radii["perpendicular:forward"] > 1.0
+    assert radii["perpendicular:reverse"] == radii["parallel"] == 1.0
+    assert near.radius == 1.0 and near.last_rate == 0.0
+
+
 def test_near_starts_lie_near_the_goal_and_are_collision_free():
     env = TunnelParkVectorEnv(16, family="perpendicular", difficulty=0.5)
     env.reset(seed=3)
@@ -229,6 +261,17 @@ def test_lean_ppo_writes_its_files_and_logs(tmp_path):
     run = json.loads((tmp_path / "run.json").read_text())
     assert run["config"]["starts"]["fraction"] == 0.5 and run["trainer"] == "lean"
     assert PPO.load(tmp_path / "model.zip").num_timesteps == 128
+
+
+def test_lean_ppo_logs_one_start_radius_per_scene_kind(tmp_path):
+    starts = StartCurriculum(fraction=1.0, mode="walk", per_kind=True)
+    s = train_lean_ppo(_model(), _cfg(starts=starts), ("perpendicular",), 0.5, tmp_path,
+                       seed=0, val_seeds=[123], max_episode_steps=4, progress=False)  # fmt: skip
+    assert s["config"]["starts"]["per_kind"] is True
+    header = (tmp_path / "eval.csv").read_text().splitlines()[0].split(",")
+    kinds = {c for c in header if c.startswith("start_radius_perpendicular_")}
+    assert kinds and kinds <= {"start_radius_perpendicular_forward",
+                               "start_radius_perpendicular_reverse"}  # fmt: skip
 
 
 @pytest.mark.parametrize("ring", [False, True])

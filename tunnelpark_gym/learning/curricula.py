@@ -15,10 +15,20 @@ import numpy as np
 
 from planners.validation import check_number
 
-__all__ = ["Shaping", "Curriculum", "StartCurriculum", "START_MODES"]
+__all__ = ["Shaping", "Curriculum", "StartCurriculum", "START_MODES", "scene_kind"]
 
 #: where a reverse curriculum's near-goal starts lie (:class:`StartCurriculum`)
 START_MODES = ("line", "cone", "walk")
+
+
+def scene_kind(name: str) -> str:
+    """The kind of a scenario from its name: the family and, where the name's second field is
+    a word rather than a ``key=value``, that word (``"perpendicular:forward:bay=2.99m"`` ->
+    ``"perpendicular:forward"``, ``"parallel:slot=6.9m"`` -> ``"parallel"``)."""
+    parts = str(name).split(":")
+    if len(parts) > 1 and parts[1] and "=" not in parts[1]:
+        return f"{parts[0]}:{parts[1]}"
+    return parts[0]
 
 
 @dataclass(frozen=True)
@@ -103,8 +113,11 @@ class StartCurriculum:
     ``radius_max``) whenever at least 200 near-goal episodes since the last change parked at
     a rate of ``threshold`` or more, and shrinks by a step (down to ``radius_start``) when they
     parked at a rate below ``shrink_below`` (0: never; a radius that only grows ratchets out on
-    the binomial noise of its batches); each family of a run has its own radius. The share falls linearly to 0 over the last ``fade`` of
-    the updates, so training ends on the env's own starts. ``fraction`` 0: off."""
+    the binomial noise of its batches); each family of a run has its own radius, and with
+    ``per_kind`` each kind of scene (:func:`scene_kind`: forward-in and reverse-in bays apart)
+    has its own, so an easy kind does not pull a hard one's starts out before it parks from
+    near ones. The share falls linearly to 0 over the last ``fade`` of the updates, so
+    training ends on the env's own starts. ``fraction`` 0: off."""
 
     fraction: float = 0.0
     radius_start: float = 0.5
@@ -114,6 +127,7 @@ class StartCurriculum:
     shrink_below: float = 0.0
     fade: float = 0.25
     mode: str = "line"
+    per_kind: bool = False
 
     def __post_init__(self) -> None:
         if self.mode not in START_MODES:
@@ -138,15 +152,25 @@ class StartCurriculum:
 
 class _NearStarts:
     """The state of a :class:`StartCurriculum` during a run: one radius per group of cars
-    (``groups[i]`` of car i; the training loop makes one group per family, so an easy family
-    does not pull a hard one's starts out before it parks from near ones)."""
+    (``groups[i]`` of car i, named ``labels``; the training loop makes one group per family,
+    so an easy family does not pull a hard one's starts out before it parks from near ones).
+    With ``spec.per_kind`` the groups are the kinds of the cars' current scenes
+    (:func:`scene_kind`), found as they come: a car's episode counts for the kind it started
+    in."""
 
-    def __init__(self, spec: StartCurriculum, n: int, seed: int, groups=None):
+    def __init__(self, spec: StartCurriculum, n: int, seed: int, groups=None, labels=None):
         self.spec = spec
         self.group = np.zeros(n, dtype=np.int64) if groups is None else np.asarray(groups)
         if self.group.shape != (n,) or self.group.min() < 0:
             raise ValueError(f"_NearStarts: groups must be {n} non-negative group numbers")
-        k = int(self.group.max()) + 1
+        k = 0 if spec.per_kind else int(self.group.max()) + 1
+        if spec.per_kind:
+            self.group = np.full(n, -1, dtype=np.int64)  # set at each car's restart
+            self.labels: list[str] = []
+        else:
+            self.labels = [str(g) for g in range(k)] if labels is None else [str(x) for x in labels]
+            if len(self.labels) != k:
+                raise ValueError(f"_NearStarts: {len(self.labels)} labels for {k} groups")
         self.radii = np.full(k, float(spec.radius_start))
         self.rates = np.full(k, math.nan)
         self.rng = np.random.default_rng([int(seed), 7])
@@ -156,7 +180,7 @@ class _NearStarts:
     @property
     def radius(self) -> float:
         """The smallest group radius (the one that holds the curriculum back)."""
-        return float(self.radii.min())
+        return float(self.radii.min()) if self.radii.size else float(self.spec.radius_start)
 
     @radius.setter
     def radius(self, value: float) -> None:
@@ -165,7 +189,19 @@ class _NearStarts:
     @property
     def last_rate(self) -> float:
         """The last near-goal success rate of the group with the smallest radius."""
-        return float(self.rates[int(np.argmin(self.radii))])
+        return float(self.rates[int(np.argmin(self.radii))]) if self.radii.size else math.nan
+
+    def _kind_groups(self, env, cand: np.ndarray) -> None:
+        """``per_kind``: the group of each car in ``cand`` from its current scene's kind."""
+        names = env.scenario_names[cand]
+        for j, name in zip(cand, names, strict=True):
+            kind = scene_kind(name)
+            if kind not in self.labels:
+                self.labels.append(kind)
+                self.radii = np.append(self.radii, float(self.spec.radius_start))
+                self.rates = np.append(self.rates, math.nan)
+                self.results.append([])
+            self.group[j] = self.labels.index(kind)
 
     def finished(self, done: np.ndarray, success: np.ndarray) -> None:
         m = done & self.near
@@ -191,6 +227,8 @@ class _NearStarts:
         cand = cand[self.rng.random(cand.size) < share]
         if not cand.size:
             return None, cand, None, None
+        if self.spec.per_kind:
+            self._kind_groups(env, cand)
         r = self.radii[self.group[cand]]
         k = cand.size
         gx, gy, gc, gs = (env.goals_pose[cand, j] for j in range(4))

@@ -260,7 +260,7 @@ def train_lean_ppo(
                     env.goals_pose)  # fmt: skip
     scaler = _RunningStd(n, cfg.gamma) if cfg.normalize_reward else None
     uniq = list(dict.fromkeys(families))
-    near = _NearStarts(cfg.starts, n, seed, groups=[uniq.index(f) for f in fams])
+    near = _NearStarts(cfg.starts, n, seed, groups=[uniq.index(f) for f in fams], labels=uniq)
     D = obs.shape[1]
     b_obs = torch.zeros((T, n, D))
     b_act = torch.zeros((T, n, 2))
@@ -386,9 +386,10 @@ def train_lean_ppo(
                 if share > 0:  # the reverse curriculum's state, beside the validation
                     row["start_radius"] = near.radius
                     row["near_success"] = near.last_rate
-                    for g, f in enumerate(uniq):
-                        row[f"start_radius_{f}"] = float(near.radii[g])
-                        row[f"near_success_{f}"] = float(near.rates[g])
+                    for g, label in enumerate(near.labels):  # families, or scene kinds
+                        key = label.replace(":", "_")
+                        row[f"start_radius_{key}"] = float(near.radii[g])
+                        row[f"near_success_{key}"] = float(near.rates[g])
                 rows.append(row)
                 _write_csv(out / "eval.csv", rows)
                 model.num_timesteps = steps

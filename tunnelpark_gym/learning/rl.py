@@ -102,6 +102,7 @@ class RLConfig:
     start_threshold: float = 0.5
     start_shrink_below: float = 0.0
     start_mode: str = "line"
+    start_per_kind: bool = False
     anchor: float = 0.0
     value_warmup: int = 0
     net_arch: tuple[int, ...] = (256, 256)
@@ -445,6 +446,7 @@ def _train_lean(args: RLConfig, command: str, out: Path) -> dict[str, Any]:
             threshold=args.start_threshold,
             shrink_below=args.start_shrink_below,
             mode=args.start_mode,
+            per_kind=args.start_per_kind,
         ),
     )
     seeds = data_seeds(args.seed, 980, args.eval_episodes)

@@ -193,6 +193,11 @@ class TunnelParkVectorEnv(gym.vector.VectorEnv):
         return scen
 
     @property
+    def scenario_names(self) -> np.ndarray:
+        """The current scenario name of every sub-env (``info["scenario"]``), a copy."""
+        return self._names.copy()
+
+    @property
     def np_random_list(self) -> list[np.random.Generator | None]:
         return list(self._rngs)
 
