@@ -602,8 +602,10 @@ def test_dagger_warm_fits_the_init_model_and_shares_rollouts_by_failure(minari_d
     meta0 = json.loads((out / "round_00.json").read_text())
     assert meta0["trained_this_round"] is True and meta0["history"]["train_loss"]
     # the standardisation was refitted to the data (the given model's was fitted on a subset)
-    assert not np.allclose(meta0["normalizer"]["mean"], json.loads(
-        path.with_suffix(".json").read_text())["normalizer"]["mean"])
+    assert not np.allclose(
+        meta0["normalizer"]["mean"],
+        json.loads(path.with_suffix(".json").read_text())["normalizer"]["mean"],
+    )
     a0, _ = PPO.load(out / "round_00.zip").predict(demos.observations, deterministic=True)
     ag, _ = PPO.load(path).predict(demos.observations, deterministic=True)
     assert np.abs(a0 - ag).max() > 1e-4  # round 0 moved the given weights
@@ -698,6 +700,23 @@ def test_train_rl_runs_a_few_hundred_steps(tmp_path, extra):
     assert steps[0] == 0 and steps[-1] == run["timesteps"] and len(steps) >= 3
     assert all(0.0 <= r["success_rate"] <= 1.0 for r in run["eval"])
     assert (out / "eval.csv").is_file() and (out / "success_vs_steps.png").is_file()
+
+
+def test_train_rl_passes_the_start_curriculum_options_on(tmp_path):
+    from experiments import train_rl
+
+    out = tmp_path / "walk"
+    rc = train_rl.main(
+        ["--algo", "ppo", "--n-steps", "16", "--timesteps", "64", "--n-envs", "4",
+         "--eval-freq", "64", "--eval-episodes", "1", "--seed", "0", "--family", "perpendicular",
+         "--start-share", "1", "--start-mode", "walk", "--start-per-kind",
+         "--start-shrink-below", "0.2", "--max-episode-steps", "4", "--out", str(out),
+         "--no-progress"]
+    )  # fmt: skip
+    assert rc == 0
+    starts = json.loads((out / "run.json").read_text())["config"]["starts"]
+    assert starts["per_kind"] is True and starts["mode"] == "walk"
+    assert starts["shrink_below"] == 0.2 and starts["fraction"] == 1.0
 
 
 def test_train_rl_ppo_starts_from_a_bc_model(tmp_path):
