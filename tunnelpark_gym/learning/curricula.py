@@ -163,14 +163,15 @@ class _NearStarts:
         self.group = np.zeros(n, dtype=np.int64) if groups is None else np.asarray(groups)
         if self.group.shape != (n,) or self.group.min() < 0:
             raise ValueError(f"_NearStarts: groups must be {n} non-negative group numbers")
-        k = 0 if spec.per_kind else int(self.group.max()) + 1
-        if spec.per_kind:
-            self.group = np.full(n, -1, dtype=np.int64)  # set at each car's restart
+        if spec.per_kind:  # no group yet: each car's is set at its restart
+            self.group = np.full(n, -1, dtype=np.int64)
             self.labels: list[str] = []
         else:
+            k = int(self.group.max()) + 1
             self.labels = [str(g) for g in range(k)] if labels is None else [str(x) for x in labels]
             if len(self.labels) != k:
                 raise ValueError(f"_NearStarts: {len(self.labels)} labels for {k} groups")
+        k = len(self.labels)
         self.radii = np.full(k, float(spec.radius_start))
         self.rates = np.full(k, math.nan)
         self.rng = np.random.default_rng([int(seed), 7])

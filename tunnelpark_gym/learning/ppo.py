@@ -22,7 +22,7 @@ keeps the same pieces, in tensors:
   updates that fit the value net only, on the starting policy's own returns, before the
   policy moves;
 * :mod:`~tunnelpark_gym.learning.curricula`: the difficulty curriculum and the reverse
-  curriculum of starts near the goal (one radius per family);
+  curriculum of starts near the goal (one radius per family, or per kind of scene);
 * validation every ``eval_every`` updates on fixed validation seeds (never test seeds),
   all episodes at once in one batched env (:func:`evaluate_batched`).
 
@@ -312,12 +312,11 @@ def train_lean_ppo(
                 s_next = _final_rows(info, "state", done, info["state"])
                 phi_next = potential(d_next, h_next, v_next, s_next, goals)
                 r = rew.astype(np.float64) + shp.scale * (phi_next - phi)
-                phi = np.where(
-                    done,
-                    potential(info["distance"], info["heading_error"], info["speed"],
-                              info["state"], env.goals_pose),
-                    phi_next,
-                )  # fmt: skip
+                phi = phi_next
+                if done.any():  # the reset cars start from their new scenes' potential
+                    phi = np.where(done, potential(info["distance"], info["heading_error"],
+                                                   info["speed"], info["state"], env.goals_pose),
+                                   phi_next)  # fmt: skip
                 ep_return += rew
                 if done.any():
                     fin = info["final_info"]
