@@ -4,8 +4,7 @@
     python -m experiments.generate_demos --family F --episodes N --seed S --out DIR
         [--workers K] [--ray ADDRESS] [--difficulty 0.5] [--noise SIGMA] [--keep-failed]
         [--plan-margins M [M ...]] [--speed-cap V] [--coarse-margins] [--episode-timeout 300]
-        [--overwrite]
-        [--resume] [--config FILE] [--no-progress]
+        [--near-goal R] [--overwrite] [--resume] [--config FILE] [--no-progress]
 
 Episode i is the expert in ``gym.make("TunnelPark-v0", family=F, difficulty=D)`` reset with
 seed S + i, whatever the number of workers (``--workers K`` processes on this machine, or Ray
@@ -13,6 +12,9 @@ actors with ``--ray ADDRESS``: ``local`` starts Ray here, and without ``--worker
 is used). ``--noise SIGMA``: DART noise on the executed actions (the labels stay the expert's
 clean actions, ``infos["expert_action"]``). ``--plan-margins``, ``--speed-cap`` and
 ``--coarse-margins`` set the expert's :class:`~tunnelpark_gym.expert.ExpertConfig`.
+``--near-goal R``: each episode starts at rest R/2..R m (along a drivable path) from its goal
+instead of at the scene's start: how the expert finishes from near the goal, where a learner
+tends to stop short or misaligned.
 
 Ctrl-C or SIGTERM: the workers stop, the finished episodes are written to DIR as a valid
 dataset, one line says how many were kept, and the exit code is 130 (SIGINT) or 143
@@ -69,6 +71,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--noise", type=float, default=0.0,
         help="DART: std of Gaussian noise on the executed actions (normalised units); "
         "the labels (infos expert_action) stay the expert's clean actions",
+    )  # fmt: skip
+    ap.add_argument(
+        "--near-goal", type=float, default=0.0, metavar="R",
+        help="m: start every episode at rest at the end of a drivable walk of R/2..R m out of "
+        "its goal (demonstrations of finishing from near the goal; 0: the scenes' starts)",
     )  # fmt: skip
     add_expert_arguments(ap, "the expert's")
     ap.add_argument("--keep-failed", action="store_true", help="also keep collisions and time-outs")
@@ -148,6 +155,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 command=command,
                 resume=args.resume,
                 episode_timeout=args.episode_timeout,
+                near_goal=args.near_goal,
             )
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -84,6 +84,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="the potential's weight (per m) of the car's offset sideways off the goal's axis",
     )  # fmt: skip
     lean.add_argument(
+        "--shaping-lateral-lead", action="store_true",
+        help="measure that offset at the leading axle: the front axle in bays entered forwards",
+    )  # fmt: skip
+    lean.add_argument(
         "--difficulty-start", type=float, default=None,
         help="difficulty curriculum: start here, step up 0.1 at each validation whose success "
         "reaches --curriculum-threshold, up to --difficulty",

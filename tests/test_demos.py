@@ -220,3 +220,23 @@ def test_noisy_demos_execute_noise_and_label_the_experts_clean_action(dataset, t
 def test_noise_out_of_range_is_refused(tmp_path):
     with pytest.raises(ValueError, match="noise must be a number in \\[0, 2\\], got -0.1"):
         generate("angled", 1, 10, tmp_path / "x", noise=-0.1)
+
+
+def test_near_goal_demos_start_on_a_walk_out_of_the_goal_and_park(tmp_path):
+    from tunnelpark_gym.learning.curricula import walk_start
+
+    out = tmp_path / "near"
+    report = generate("perpendicular", 2, 10, out, difficulty=0.0, near_goal=2.0)
+    assert report["kept"] == 2
+    env = gym.make("TunnelPark-v0", family="perpendicular", difficulty=0.0)
+    for ep, seed in zip(load_demos(out).iterate_episodes(), (10, 11), strict=True):
+        _, info = env.reset(seed=seed)  # the scene's own start and goal
+        first = ep.infos["state"][0]
+        expected = walk_start("perpendicular", 0.0, seed, 2.0)
+        np.testing.assert_allclose(first[:3], expected, atol=1e-9)  # seeded: the same walk
+        assert first[3] == first[4] == 0.0  # at rest
+        assert 0.2 < ep.infos["distance"][0] <= 2.0  # a walk of 1..2 m ends within 2 m
+        assert info["distance"] > 4.0  # the scene's own start is farther out
+        assert bool(ep.infos["is_success"][-1])
+    with pytest.raises(ValueError, match="near_goal"):
+        generate("perpendicular", 1, 10, tmp_path / "bad", near_goal=-1.0)

@@ -114,6 +114,22 @@ def test_lateral_shaping_pays_for_lining_up_with_the_goal_axis():
         Shaping(lateral=-1.0)
 
 
+def test_lead_axle_lateral_offset_is_the_front_axles_in_bays_entered_forwards():
+    names = ["perpendicular:forward:bay=2.99m:aisle=7.00m", "perpendicular:reverse:bay=3.1m",
+             "parallel:slot=6.9m"]  # fmt: skip
+    assert Shaping().lateral_ahead(names, 2.8).tolist() == [0.0, 0.0, 0.0]
+    ahead = Shaping(lateral=1.0, lateral_lead=True).lateral_ahead(names, 2.8)
+    assert ahead.tolist() == [2.8, 0.0, 0.0]
+    goal = np.array([[0.0, 0.0, 0.0, 1.0]] * 3)  # at the origin, heading +y
+    # P on the goal's axis, turned 0.1 rad to the left: the front axle is 2.8 sin 0.1 m to the
+    # goal frame's left (+y there is world -x), P itself is on the axis
+    state = np.array([[0.0, -3.0, math.pi / 2 + 0.1, 0.0, 0.0]] * 3)
+    y = Shaping.lateral_offset(state, goal, ahead)
+    assert y[0] == pytest.approx(2.8 * math.sin(0.1)) and y[1] == y[2] == pytest.approx(0.0)
+    with pytest.raises(ValueError, match="lateral_lead"):
+        Shaping(lateral_lead=1)
+
+
 def test_each_family_has_its_own_start_radius():
     near = _NearStarts(StartCurriculum(fraction=1.0, radius_start=1.0), 4, seed=0,
                        groups=[0, 1, 0, 1])  # fmt: skip

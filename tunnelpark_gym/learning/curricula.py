@@ -15,7 +15,7 @@ import numpy as np
 
 from planners.validation import check_number
 
-__all__ = ["Shaping", "Curriculum", "StartCurriculum", "START_MODES", "scene_kind"]
+__all__ = ["Shaping", "Curriculum", "StartCurriculum", "START_MODES", "scene_kind", "walk_start"]
 
 #: where a reverse curriculum's near-goal starts lie (:class:`StartCurriculum`)
 START_MODES = ("line", "cone", "walk")
@@ -38,17 +38,23 @@ class Shaping:
     the wrapped heading error in rad; v in m/s), added as ``scale (Phi(s') - Phi(s))``.
     ``lateral`` > 0 pays for lining up with the goal's axis first: in front of a bay, on the
     kerb line of a slot, where a car must be before it drives in (a car cannot move sideways
-    once inside). ``scale`` 0 switches shaping off."""
+    once inside). With ``lateral_lead`` the offset is the leading axle's: in scenes entered
+    forwards (:func:`scene_kind` ending ``":forward"``) the front axle, which enters the bay
+    first and must be on its axis, with the heading right, before the car is in; elsewhere P
+    (:meth:`lateral_ahead`). ``scale`` 0 switches shaping off."""
 
     scale: float = 1.0
     position: float = 1.0
     heading: float = 1.0
     speed: float = 0.5
     lateral: float = 0.0
+    lateral_lead: bool = False
 
     def __post_init__(self) -> None:
         for name in ("scale", "position", "heading", "speed", "lateral"):
             check_number("Shaping", name, getattr(self, name), lo=0.0)
+        if not isinstance(self.lateral_lead, bool):
+            raise ValueError(f"Shaping.lateral_lead must be a bool, got {self.lateral_lead!r}")
 
     def potential(self, distance, heading_error, speed, lateral=0.0) -> np.ndarray:
         d = np.asarray(distance, dtype=np.float64)
@@ -59,13 +65,27 @@ class Shaping:
             + self.speed * np.asarray(speed, dtype=np.float64) / (1.0 + d)
         )
 
+    def lateral_ahead(self, scenario_names, wheelbase: float) -> np.ndarray:
+        """Per car, how far ahead of P (m) the lateral offset is measured: ``wheelbase`` for
+        scenes entered forwards when ``lateral_lead`` is set, else 0."""
+        names = np.asarray(scenario_names, dtype=object).reshape(-1)
+        if not self.lateral_lead:
+            return np.zeros(names.size)
+        fwd = [scene_kind(n).endswith(":forward") for n in names]
+        return np.where(fwd, float(wheelbase), 0.0)
+
     @staticmethod
-    def lateral_offset(state, goal_pose) -> np.ndarray:
-        """y of the cars' P in their goals' frames (m): ``state`` (n, >= 2) [x, y, ...],
-        ``goal_pose`` (n, 4) [x, y, cos, sin]."""
+    def lateral_offset(state, goal_pose, ahead=0.0) -> np.ndarray:
+        """y in their goals' frames (m) of the cars' points ``ahead`` m ahead of P along their
+        headings (0: P itself): ``state`` (n, >= 2) [x, y, theta, ...] (theta needed when
+        ``ahead`` is not 0), ``goal_pose`` (n, 4) [x, y, cos, sin]."""
         st = np.asarray(state, dtype=np.float64)
         g = np.asarray(goal_pose, dtype=np.float64)
         dx, dy = st[:, 0] - g[:, 0], st[:, 1] - g[:, 1]
+        ahead = np.asarray(ahead, dtype=np.float64)
+        if np.any(ahead != 0.0):
+            dx = dx + ahead * np.cos(st[:, 2])
+            dy = dy + ahead * np.sin(st[:, 2])
         return g[:, 2] * dy - g[:, 3] * dx
 
 
@@ -326,3 +346,26 @@ class _NearStarts:
                      rng.uniform(-kappa_max, kappa_max, k)),
         )  # fmt: skip
         return kap, rng.uniform(1.0, 4.0, k)
+
+
+def walk_start(family: str, difficulty: float, seed: int, radius: float) -> list[float] | None:
+    """A start near the goal of the scene ``gym.make("TunnelPark-v0", family=family,
+    difficulty=difficulty).reset(seed=seed)`` makes: the end of one walk of
+    :class:`StartCurriculum` ``mode="walk"`` (a drivable path out of the goal pose, of a length
+    drawn from ``[radius / 2, radius]`` m, seeded by ``seed``), as ``[x, y, theta]`` for the
+    env's ``options["start"]``; None when no walk left 0.2 m of the goal. For demonstrations
+    of how to finish from near the goal (``generate_demos --near-goal``)."""
+    from tunnelpark_gym.vector import TunnelParkVectorEnv
+
+    check_number("walk_start", "radius", radius, 0.0, 100.0, lo_open=True)
+    env = TunnelParkVectorEnv(1, family=family, difficulty=difficulty)
+    try:
+        env.reset(seed=[int(seed)])
+        spec = StartCurriculum(fraction=1.0, radius_start=float(radius), mode="walk")
+        near = _NearStarts(spec, 1, int(seed))
+        _, moved, _, _ = near.restart(env, np.ones(1, dtype=bool), 1.0)
+        if not moved.size:
+            return None
+        return [float(v) for v in env.state[0, :3]]
+    finally:
+        env.close()

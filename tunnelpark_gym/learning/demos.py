@@ -103,25 +103,35 @@ class DemosInterrupted(Interrupted):
 
 
 class _State:
-    def __init__(self, family: str, difficulty: float, expert_config, noise: float = 0.0):
+    def __init__(self, family: str, difficulty: float, expert_config, noise: float = 0.0,
+                 near_goal: float = 0.0):  # fmt: skip
         import gymnasium as gym
 
         import tunnelpark_gym  # noqa: F401
 
         self.family = family
+        self.difficulty = difficulty
+        self.near_goal = near_goal
         self.env = gym.make(ENV_ID, family=family, difficulty=difficulty)
         self.policy = NoisyExpertPolicy(noise, "planner", expert_config)
 
 
-def _init(family, difficulty, expert_config, noise=0.0):
-    return _State(family, difficulty, expert_config, noise)
+def _init(family, difficulty, expert_config, noise=0.0, near_goal=0.0):
+    return _State(family, difficulty, expert_config, noise, near_goal)
 
 
 def _episode(state: _State, payload) -> EpisodeResult:
     seed, crash = payload
     if crash is not None:
         crash(seed)  # a test hook: may raise or kill the worker for this seed
-    res = run_episode(state.env, state.policy, seed, family=state.family, record=True)
+    options = None
+    if state.near_goal > 0:  # a start near the goal (the scene's own where no walk leaves it)
+        from .curricula import walk_start
+
+        start = walk_start(state.family, state.difficulty, seed, state.near_goal)
+        options = None if start is None else {"start": start}
+    res = run_episode(state.env, state.policy, seed, family=state.family, options=options,
+                      record=True)  # fmt: skip
     res.states = None  # the transitions hold the states
     return res
 
@@ -289,6 +299,7 @@ def generate(
     crash_hook=None,
     resume: bool = False,
     episode_timeout: float | None = 300.0,
+    near_goal: float = 0.0,
 ) -> DemoReport:
     """Run the expert on seeds ``seed .. seed + episodes - 1`` and write the dataset to ``out``.
 
@@ -299,7 +310,10 @@ def generate(
     interrupted run in ``out`` (module docstring). ``episode_timeout`` (s; None: none): with
     worker processes or Ray, an episode still running after that long has its worker killed
     and is rejected as an error (an expert that stops answering costs one episode, not the
-    run). Raises ``ValueError`` for bad arguments
+    run). ``near_goal`` (m; 0: off): every episode starts at the end of a drivable walk out of
+    its goal of ``near_goal / 2`` to ``near_goal`` m
+    (:func:`tunnelpark_gym.learning.curricula.walk_start`), at rest, instead of the scene's
+    start: demonstrations of how to finish from near the goal. Raises ``ValueError`` for bad arguments
     (an unknown family, a noise outside [0, 2], an existing ``out`` without ``overwrite`` or
     ``resume``) and when no episode can be kept; :class:`DemosInterrupted` after writing
     what finished when SIGINT / SIGTERM stop the run.
@@ -325,6 +339,9 @@ def generate(
         "keep_failed": bool(keep_failed),
         "expert": _expert_fields(expert_config),
     }
+    near_goal = check_number("generate", "near_goal", near_goal, 0.0, 100.0)
+    if near_goal > 0:  # absent when off: the folders of earlier runs still resume
+        identity["near_goal"] = near_goal
     summaries: dict[int, dict] = {}
     buffers: dict[int, Any] = {}
     if resume and out.exists():
@@ -333,7 +350,7 @@ def generate(
     todo = [s for s in seeds if s not in summaries]
     pool = TaskPool(
         _init,
-        (family, float(difficulty), expert_config, float(noise)),
+        (family, float(difficulty), expert_config, float(noise), near_goal),
         workers,
         "ray" if ray is not None else "local",
         ray,

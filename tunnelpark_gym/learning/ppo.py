@@ -253,11 +253,14 @@ def train_lean_ppo(
     obs, info = env.reset(seed=train_env_seed(seed))  # data seeds, never evaluation seeds
     shp = cfg.shaping
 
-    def potential(d, h, v, states, goals):  # Phi of cars in these states, towards these goals
-        return shp.potential(d, h, v, shp.lateral_offset(states, goals))
+    wheelbase = env.vehicle.wheelbase
+    ahead = shp.lateral_ahead(env.scenario_names, wheelbase)  # where each car's y is measured
+
+    def potential(d, h, v, states, goals, ahead):  # Phi of cars in these states and goals
+        return shp.potential(d, h, v, shp.lateral_offset(states, goals, ahead))
 
     phi = potential(info["distance"], info["heading_error"], info["speed"], info["state"],
-                    env.goals_pose)  # fmt: skip
+                    env.goals_pose, ahead)  # fmt: skip
     scaler = _RunningStd(n, cfg.gamma) if cfg.normalize_reward else None
     uniq = list(dict.fromkeys(families))
     near = _NearStarts(cfg.starts, n, seed, groups=[uniq.index(f) for f in fams], labels=uniq)
@@ -310,12 +313,15 @@ def train_lean_ppo(
                 h_next = _final_rows(info, "heading_error", done, info["heading_error"])
                 v_next = _final_rows(info, "speed", done, info["speed"])
                 s_next = _final_rows(info, "state", done, info["state"])
-                phi_next = potential(d_next, h_next, v_next, s_next, goals)
+                phi_next = potential(d_next, h_next, v_next, s_next, goals, ahead)
                 r = rew.astype(np.float64) + shp.scale * (phi_next - phi)
                 phi = phi_next
                 if done.any():  # the reset cars start from their new scenes' potential
+                    if shp.lateral_lead:
+                        ahead = shp.lateral_ahead(env.scenario_names, wheelbase)
                     phi = np.where(done, potential(info["distance"], info["heading_error"],
-                                                   info["speed"], info["state"], env.goals_pose),
+                                                   info["speed"], info["state"], env.goals_pose,
+                                                   ahead),
                                    phi_next)  # fmt: skip
                 ep_return += rew
                 if done.any():
@@ -329,8 +335,8 @@ def train_lean_ppo(
                     new_obs, moved, d0, h0 = near.restart(env, done, share)
                     if new_obs is not None:
                         obs = new_obs
-                        phi[moved] = potential(d0, h0, np.zeros(moved.size),
-                                               env.state[moved], env.goals_pose[moved])  # fmt: skip
+                        phi[moved] = potential(d0, h0, np.zeros(moved.size), env.state[moved],
+                                               env.goals_pose[moved], ahead[moved])  # fmt: skip
                 if scaler is not None:
                     scaler.update(r, done)
                     r = r / scaler.std

@@ -95,6 +95,7 @@ class RLConfig:
     ent_coef: float = 0.0
     shaping: float = 1.0
     shaping_lateral: float = 0.0
+    shaping_lateral_lead: bool = False
     difficulty_start: float | None = None
     curriculum_threshold: float = 0.6
     start_share: float = 0.0
@@ -438,7 +439,9 @@ def _train_lean(args: RLConfig, command: str, out: Path) -> dict[str, Any]:
         eval_every=max(1, args.eval_freq // per_update),
         eval_episodes=args.eval_episodes,
         threads=args.threads,
-        shaping=Shaping(scale=args.shaping, lateral=args.shaping_lateral),
+        shaping=Shaping(
+            scale=args.shaping, lateral=args.shaping_lateral, lateral_lead=args.shaping_lateral_lead
+        ),
         curriculum=Curriculum(start=args.difficulty_start, threshold=args.curriculum_threshold),
         starts=StartCurriculum(
             fraction=args.start_share,
