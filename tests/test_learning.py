@@ -945,3 +945,12 @@ def test_mirrored_observations_are_those_of_the_mirrored_world():
     both = L.with_mirror(d)
     assert both.n_episodes == 4 and sorted(both.seeds.values()) == [7, 7, 8, 8]
     np.testing.assert_array_equal(both.actions[4:, 1], -0.5)
+
+
+def test_success_plot_of_a_run_with_nothing_measured_says_so(tmp_path, recwarn):
+    from tunnelpark_gym.learning.dagger import DaggerConfig, RoundStats, plot_success
+
+    path = tmp_path / "success_per_round.png"
+    plot_success([RoundStats(round=0, beta=1.0)], DaggerConfig(), path)
+    assert path.stat().st_size > 1000
+    assert not [w for w in recwarn if "legend" in str(w.message)]  # no empty legend drawn

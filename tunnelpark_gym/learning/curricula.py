@@ -3,7 +3,8 @@ starts: the progress shaping (:class:`Shaping`), the difficulty curriculum
 (:class:`Curriculum`) and the reverse curriculum of starts near the goal
 (:class:`StartCurriculum`, run by ``_NearStarts`` through
 :meth:`tunnelpark_gym.vector.TunnelParkVectorEnv.restart`). The env's reward and ``is_success``
-are never changed.
+are never changed. :func:`walk_start` gives one such walk start to a single env (the
+near-goal demonstrations of ``generate_demos --near-goal``).
 """
 
 from __future__ import annotations
