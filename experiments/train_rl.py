@@ -84,6 +84,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="the potential's weight (per m) of the car's offset sideways off the goal's axis",
     )  # fmt: skip
     lean.add_argument(
+        "--shaping-heading", type=float, default=1.0,
+        help="the potential's weight (per rad) of the heading error",
+    )  # fmt: skip
+    lean.add_argument(
         "--shaping-lateral-lead", action="store_true",
         help="measure that offset at the leading axle: the front axle in bays entered forwards",
     )  # fmt: skip

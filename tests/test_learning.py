@@ -711,12 +711,17 @@ def test_train_rl_passes_the_start_curriculum_options_on(tmp_path):
          "--eval-freq", "64", "--eval-episodes", "1", "--seed", "0", "--family", "perpendicular",
          "--start-share", "1", "--start-mode", "walk", "--start-per-kind",
          "--start-shrink-below", "0.2", "--max-episode-steps", "4", "--out", str(out),
+         "--shaping-lateral", "0.5", "--shaping-lateral-lead", "--shaping-heading", "2",
          "--no-progress"]
     )  # fmt: skip
     assert rc == 0
-    starts = json.loads((out / "run.json").read_text())["config"]["starts"]
+    config = json.loads((out / "run.json").read_text())["config"]
+    starts = config["starts"]
     assert starts["per_kind"] is True and starts["mode"] == "walk"
     assert starts["shrink_below"] == 0.2 and starts["fraction"] == 1.0
+    shaping = config["shaping"]
+    assert shaping["lateral"] == 0.5 and shaping["lateral_lead"] is True
+    assert shaping["heading"] == 2.0
 
 
 def test_train_rl_ppo_starts_from_a_bc_model(tmp_path):

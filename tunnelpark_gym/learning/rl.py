@@ -96,6 +96,7 @@ class RLConfig:
     shaping: float = 1.0
     shaping_lateral: float = 0.0
     shaping_lateral_lead: bool = False
+    shaping_heading: float = 1.0
     difficulty_start: float | None = None
     curriculum_threshold: float = 0.6
     start_share: float = 0.0
@@ -131,7 +132,7 @@ class RLConfig:
         check_int(own, "epochs", self.epochs, lo=1)
         check_int(own, "minibatch", self.minibatch, lo=1)
         check_int(own, "value_warmup", self.value_warmup, lo=0)
-        for name in ("ent_coef", "shaping", "shaping_lateral", "anchor"):
+        for name in ("ent_coef", "shaping", "shaping_lateral", "shaping_heading", "anchor"):
             check_number(own, name, getattr(self, name), lo=0.0)
         check_number(own, "curriculum_threshold", self.curriculum_threshold, 0.0, 1.0)
         check_number(own, "start_share", self.start_share, 0.0, 1.0)
@@ -440,8 +441,11 @@ def _train_lean(args: RLConfig, command: str, out: Path) -> dict[str, Any]:
         eval_episodes=args.eval_episodes,
         threads=args.threads,
         shaping=Shaping(
-            scale=args.shaping, lateral=args.shaping_lateral, lateral_lead=args.shaping_lateral_lead
-        ),
+            scale=args.shaping,
+            lateral=args.shaping_lateral,
+            lateral_lead=args.shaping_lateral_lead,
+            heading=args.shaping_heading,
+        ),  # fmt: skip
         curriculum=Curriculum(start=args.difficulty_start, threshold=args.curriculum_threshold),
         starts=StartCurriculum(
             fraction=args.start_share,
