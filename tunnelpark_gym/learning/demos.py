@@ -6,6 +6,11 @@ Episode i is the expert (:class:`tunnelpark_gym.expert.PlannerExpert`) in
 number of workers (``--workers K`` processes on this machine, or a Ray cluster with
 ``--ray ADDRESS``; ``local`` starts a local Ray instance; ``pip install 'tunnelpark[ray]'``).
 
+``--near-goal R`` (m): the episode starts instead at rest at the end of a drivable walk of
+R/2..R m out of its goal (:func:`tunnelpark_gym.learning.curricula.walk_start`, seeded by the
+episode's seed; ``infos["state"][0]`` holds the start): how the expert finishes from where a
+learner tends to stand, short of the goal or misaligned.
+
 ``--noise SIGMA`` (DART, Laskey et al. 2017): the EXECUTED action is the expert's action plus
 Gaussian noise of std SIGMA (normalised action units, then clipped to [-1, 1]), drawn from
 ``np.random.default_rng([seed of the episode, NOISE_STREAM])`` (the same for any number of
@@ -313,8 +318,8 @@ def generate(
     run). ``near_goal`` (m; 0: off): every episode starts at the end of a drivable walk out of
     its goal of ``near_goal / 2`` to ``near_goal`` m
     (:func:`tunnelpark_gym.learning.curricula.walk_start`), at rest, instead of the scene's
-    start: demonstrations of how to finish from near the goal. Raises ``ValueError`` for bad arguments
-    (an unknown family, a noise outside [0, 2], an existing ``out`` without ``overwrite`` or
+    start: demonstrations of how to finish from near the goal. Raises ``ValueError`` for bad
+    arguments (an unknown family, a noise outside [0, 2], an existing ``out`` without ``overwrite`` or
     ``resume``) and when no episode can be kept; :class:`DemosInterrupted` after writing
     what finished when SIGINT / SIGTERM stop the run.
     """

@@ -445,7 +445,7 @@ def _train_lean(args: RLConfig, command: str, out: Path) -> dict[str, Any]:
             lateral=args.shaping_lateral,
             lateral_lead=args.shaping_lateral_lead,
             heading=args.shaping_heading,
-        ),  # fmt: skip
+        ),
         curriculum=Curriculum(start=args.difficulty_start, threshold=args.curriculum_threshold),
         starts=StartCurriculum(
             fraction=args.start_share,
