@@ -247,9 +247,8 @@ class DaggerConfig:
     def rollout_difficulty(self, j: int) -> float:
         """The difficulty of a round's ``j``-th episode of a family: ``difficulties`` in turn
         (empty: ``difficulty``)."""
-        return (
-            self.difficulties[j % len(self.difficulties)] if self.difficulties else self.difficulty
-        )
+        ds = self.difficulties
+        return ds[j % len(ds)] if ds else self.difficulty
 
     def beta(self, round_: int) -> float:
         """The expert's share of executed actions in round ``round_`` >= 1."""
@@ -599,8 +598,7 @@ def plot_success(stats: Sequence[RoundStats], config: DaggerConfig, path: Path) 
     ax.grid(alpha=0.3)
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=7, loc="lower right")
-    else:  # no validation and no rollouts (e.g. --rounds 0 --eval-episodes 0)
-        ax.text(0.5, 0.5, "nothing measured: no validation episodes, no rollouts",
-                ha="center", va="center", transform=ax.transAxes)  # fmt: skip
+    else:  # no validation, no rollouts (--rounds 0 --eval-episodes 0)
+        ax.text(0.5, 0.5, "nothing measured", ha="center", transform=ax.transAxes)
     ax.set_title("DAgger: success per round")
     fig.savefig(path, dpi=110)

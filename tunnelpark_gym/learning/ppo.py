@@ -256,8 +256,8 @@ def train_lean_ppo(
     wheelbase = env.vehicle.wheelbase
     ahead = shp.lateral_ahead(env.scenario_names, wheelbase)  # where each car's y is measured
 
-    def potential(d, h, v, states, goals, ahead):  # Phi of cars in these states and goals
-        return shp.potential(d, h, v, shp.lateral_offset(states, goals, ahead))
+    def potential(d, h, v, states, goals, at):  # Phi of cars in these states and goals
+        return shp.potential(d, h, v, shp.lateral_offset(states, goals, at))
 
     phi = potential(info["distance"], info["heading_error"], info["speed"], info["state"],
                     env.goals_pose, ahead)  # fmt: skip
@@ -316,15 +316,15 @@ def train_lean_ppo(
                 phi_next = potential(d_next, h_next, v_next, s_next, goals, ahead)
                 r = rew.astype(np.float64) + shp.scale * (phi_next - phi)
                 phi = phi_next
-                if done.any():  # the reset cars start from their new scenes' potential
-                    if shp.lateral_lead:
+                ep_return += rew
+                if done.any():
+                    if shp.lateral_lead:  # the reset cars' new scenes
                         ahead = shp.lateral_ahead(env.scenario_names, wheelbase)
+                    # the reset cars start from their new scenes' potential
                     phi = np.where(done, potential(info["distance"], info["heading_error"],
                                                    info["speed"], info["state"], env.goals_pose,
                                                    ahead),
                                    phi_next)  # fmt: skip
-                ep_return += rew
-                if done.any():
                     fin = info["final_info"]
                     succ = np.asarray(fin["is_success"], dtype=bool)
                     for i in np.flatnonzero(done & ~near.near):
