@@ -128,6 +128,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--value-warmup", type=int, default=0,
         help="first updates fit the value net only (on the initial policy's own returns)",
     )  # fmt: skip
+    lean.add_argument(
+        "--stall-cut", type=int, default=0, metavar="K",
+        help="cut a training episode (as a time limit) once its car has stayed within "
+             "--stall-radius of one point for K steps (0: never)",
+    )  # fmt: skip
+    lean.add_argument("--stall-radius", type=float, default=0.3, metavar="M", help="m")
     lean.add_argument("--net-arch", type=int, nargs="+", default=[256, 256])
     lean.add_argument("--activation", choices=("tanh", "relu"), default="tanh")
     lean.add_argument("--log-std-init", type=float, default=-0.5)

@@ -252,6 +252,64 @@ def test_scenes_drawn_ahead_by_a_worker_are_the_single_envs():
         venv.close()
 
 
+@pytest.mark.parametrize("workers", [0, 1])
+def test_a_masked_reset_begins_new_episodes_for_the_masked_cars_only(workers):
+    """``options["reset_mask"]`` (Gymnasium's partial reset): a masked car draws the scene its
+    autoreset would have drawn; the others keep their episodes, bit for bit."""
+    n, cut = 3, 5
+    kw = dict(family="perpendicular", difficulty=0.5, scene_workers=workers)
+    limited = TunnelParkVectorEnv(n, max_episode_steps=cut, **kw)
+    masked = TunnelParkVectorEnv(n, **kw)
+    try:
+        limited.reset(seed=10)
+        masked.reset(seed=10)
+        zero = np.zeros((n, 2))
+        for t in range(cut):
+            o_lim, *_, i_lim = limited.step(zero)  # every car's time limit: autoreset
+            if t < cut - 1:
+                masked.step(zero)
+        o_all, i_all = masked.reset(options={"reset_mask": np.ones(n, dtype=bool)})
+        np.testing.assert_array_equal(o_all, o_lim)
+        assert list(i_all["scenario"]) == list(i_lim["scenario"])
+        assert masked.steps.tolist() == [0] * n
+        masked.step(np.full((n, 2), 0.5))
+        keep = masked.state[[0, 2]].copy(), masked.steps[[0, 2]].copy()
+        o1, i1 = masked.reset(options={"reset_mask": np.array([False, True, False])})
+        np.testing.assert_array_equal(masked.state[[0, 2]], keep[0])
+        np.testing.assert_array_equal(masked.steps[[0, 2]], keep[1])
+        assert masked.steps[1] == 0 and i1["scenario"][1] != i_all["scenario"][1]
+        # with a seed, the masked car starts as a fresh env with that seed does
+        o2, i2 = masked.reset(
+            seed=[None, 99, None], options={"reset_mask": np.eye(n, dtype=bool)[1]}
+        )
+        single = TunnelParkVectorEnv(1, **kw)
+        o_s, i_s = single.reset(seed=99)
+        single.close()
+        np.testing.assert_array_equal(o2[1], o_s[0])
+        assert i2["scenario"][1] == i_s["scenario"][0]
+        np.testing.assert_array_equal(o2[[0, 2]], o1[[0, 2]])
+    finally:
+        limited.close()
+        masked.close()
+
+
+def test_bad_reset_masks_raise_and_change_nothing():
+    env = TunnelParkVectorEnv(2, family="parallel")
+    with pytest.raises(gym.error.ResetNeeded):
+        env.reset(options={"reset_mask": np.array([True, False])})
+    env.reset(seed=3)
+    before = env.state.copy()
+    for mask, err, match in [
+        ([True, False], TypeError, "numpy array"),
+        (np.array([1, 0]), TypeError, "dtype bool"),
+        (np.ones(3, dtype=bool), ValueError, "shape"),
+        (np.zeros(2, dtype=bool), ValueError, "at least one"),
+    ]:
+        with pytest.raises(err, match=match):
+            env.reset(options={"reset_mask": mask})
+    np.testing.assert_array_equal(env.state, before)
+
+
 @pytest.mark.skipif(not HAVE_NUMBA, reason="numba is not installed")
 @pytest.mark.parametrize(
     "lidar",

@@ -712,10 +712,11 @@ def test_train_rl_passes_the_start_curriculum_options_on(tmp_path):
          "--start-share", "1", "--start-mode", "walk", "--start-per-kind",
          "--start-shrink-below", "0.2", "--max-episode-steps", "4", "--out", str(out),
          "--shaping-lateral", "0.5", "--shaping-lateral-lead", "--shaping-heading", "2",
-         "--no-progress"]
+         "--stall-cut", "40", "--stall-radius", "0.5", "--no-progress"]
     )  # fmt: skip
     assert rc == 0
     config = json.loads((out / "run.json").read_text())["config"]
+    assert config["stall_cut"] == 40 and config["stall_radius"] == 0.5
     starts = config["starts"]
     assert starts["per_kind"] is True and starts["mode"] == "walk"
     assert starts["shrink_below"] == 0.2 and starts["fraction"] == 1.0
@@ -752,6 +753,9 @@ def test_train_rl_rejects_bad_combinations(tmp_path):
         train_rl.main(
             ["--algo", "sac", "--init", "x.zip", "--timesteps", "10", "--out", str(tmp_path / "b")]
         )
+    with pytest.raises(SystemExit, match="--stall-cut needs the lean loop"):
+        train_rl.main(["--algo", "sac", "--stall-cut", "50", "--timesteps", "10",
+                       "--out", str(tmp_path / "c")])  # fmt: skip
 
 
 def test_family_mix_draws_from_the_given_families():

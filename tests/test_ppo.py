@@ -325,6 +325,40 @@ def test_anchor_keeps_the_policy_near_its_start(tmp_path):
     assert drift[100.0] < drift[0.0]
 
 
+def _constant_policy(model, action):
+    """Make ``model`` act ``action`` (normalised) in every state, with no noise to speak of."""
+    with torch.no_grad():
+        model.policy.action_net.weight.zero_()
+        model.policy.action_net.bias.copy_(torch.as_tensor(action, dtype=torch.float32))
+        model.policy.log_std.fill_(-20.0)
+    return model
+
+
+def test_stall_cut_ends_the_episodes_of_cars_that_stand_and_only_those(tmp_path):
+    """A car standing still is cut every K steps (4 cars x 32 steps, K = 5: 6 cuts each);
+    cars that drive off, or a run without the option, are never cut."""
+    runs = {"stand_cut": ([0.0, 0.0], 5), "stand_off": ([0.0, 0.0], 0), "drive": ([0.6, 0.0], 5)}
+    cuts = {}
+    for name, (action, k) in runs.items():
+        out = tmp_path / name
+        out.mkdir()
+        model = _constant_policy(_model(seed=3), action)
+        cfg = _cfg(stall_cut=k, lr=1e-12)  # the policy must not move
+        s = train_lean_ppo(model, cfg, ("perpendicular",), 0.5, out, seed=0, val_seeds=[1],
+                           max_episode_steps=600, progress=False)  # fmt: skip
+        cuts[name] = s["stall_cuts"]
+    assert cuts == {"stand_cut": 4 * 6, "stand_off": 0, "drive": 0}
+    # cuts in the same steps as other cars' time limits (whose final observations bootstrap)
+    s = train_lean_ppo(_model(seed=4), _cfg(n_envs=8, stall_cut=4, stall_radius=0.02),
+                       ("parallel",), 0.5, tmp_path, seed=0, val_seeds=[1], max_episode_steps=6,
+                       progress=False)  # fmt: skip
+    assert s["stall_cuts"] > 0
+    with pytest.raises(ValueError, match="stall_cut"):
+        _cfg(stall_cut=-1)
+    with pytest.raises(ValueError, match="stall_radius"):
+        _cfg(stall_cut=5, stall_radius=0.0)
+
+
 def test_ctrl_c_keeps_the_model_and_the_log(tmp_path, monkeypatch):
     calls = {"n": 0}
     real = TunnelParkVectorEnv.step

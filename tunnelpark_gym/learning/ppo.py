@@ -67,7 +67,9 @@ class LeanPPOConfig:
     """One run. Sizes: ``n_envs`` cars, ``n_steps`` per car per update, ``epochs`` passes over
     each rollout in minibatches of ``minibatch`` states. The rest are PPO's usual knobs, plus
     ``anchor_coef`` / ``value_warmup`` (module doc) and ``eval_every`` updates between
-    validations of ``eval_episodes`` episodes."""
+    validations of ``eval_episodes`` episodes. ``stall_cut`` K > 0: a training episode whose car
+    has stayed within ``stall_radius`` m of one point for K steps is cut there like a time
+    limit (bootstrapped from its value) and the car begins its next episode (0: off)."""
 
     total_steps: int = 10_000_000
     n_envs: int = 256
@@ -89,6 +91,8 @@ class LeanPPOConfig:
     eval_every: int = 10
     eval_episodes: int = 200
     threads: int = 2
+    stall_cut: int = 0
+    stall_radius: float = 0.3
     shaping: Shaping = field(default_factory=Shaping)
     curriculum: Curriculum = field(default_factory=Curriculum)
     starts: StartCurriculum = field(default_factory=StartCurriculum)
@@ -96,12 +100,13 @@ class LeanPPOConfig:
     def __post_init__(self) -> None:
         for name, lo in (("total_steps", 1), ("n_envs", 1), ("n_steps", 1), ("epochs", 1),
                          ("minibatch", 1), ("eval_every", 1), ("eval_episodes", 1),
-                         ("value_warmup", 0), ("threads", 0)):  # fmt: skip
+                         ("value_warmup", 0), ("threads", 0), ("stall_cut", 0)):  # fmt: skip
             check_int("LeanPPOConfig", name, getattr(self, name), lo=lo)
         check_number("LeanPPOConfig", "lr", self.lr, 0.0, 1.0, lo_open=True)
         check_number("LeanPPOConfig", "gamma", self.gamma, 0.0, 1.0, lo_open=True)
         check_number("LeanPPOConfig", "gae_lambda", self.gae_lambda, 0.0, 1.0)
         check_number("LeanPPOConfig", "clip", self.clip, 0.0, 1.0, lo_open=True)
+        check_number("LeanPPOConfig", "stall_radius", self.stall_radius, 0.0, 100.0, lo_open=True)
         for name in ("ent_coef", "vf_coef", "max_grad_norm", "anchor_coef"):
             check_number("LeanPPOConfig", name, getattr(self, name), lo=0.0)
         if self.target_kl is not None:
@@ -264,6 +269,32 @@ def train_lean_ppo(
     scaler = _RunningStd(n, cfg.gamma) if cfg.normalize_reward else None
     uniq = list(dict.fromkeys(families))
     near = _NearStarts(cfg.starts, n, seed, groups=[uniq.index(f) for f in fams], labels=uniq)
+    anchor_xy = env.state[:, :2].copy()  # stall cut: where each car was last seen moving
+    still = np.zeros(n, dtype=np.int64)
+    cuts = 0
+
+    def ended(mask, succ, new_info, obs_now, share):
+        """Cars ``mask`` finished their episodes (``succ``) and began new ones (``new_info``):
+        the episode statistics, the start curriculum, the new episodes' potentials."""
+        nonlocal ahead, phi
+        for i in np.flatnonzero(mask & ~near.near):
+            ep_success.append(float(succ[i]))
+            ep_returns.append(float(ep_return[i]))
+        ep_return[mask] = 0.0
+        near.finished(mask, succ)
+        if shp.lateral_lead:  # the reset cars' new scenes
+            ahead = shp.lateral_ahead(env.scenario_names, wheelbase)
+        phi = np.where(mask, potential(new_info["distance"], new_info["heading_error"],
+                                       new_info["speed"], new_info["state"], env.goals_pose,
+                                       ahead),
+                       phi)  # fmt: skip
+        new_obs, moved, d0, h0 = near.restart(env, mask, share)
+        if new_obs is None:
+            return obs_now
+        phi[moved] = potential(d0, h0, np.zeros(moved.size), env.state[moved],
+                               env.goals_pose[moved], ahead[moved])  # fmt: skip
+        return new_obs
+
     D = obs.shape[1]
     b_obs = torch.zeros((T, n, D))
     b_act = torch.zeros((T, n, 2))
@@ -318,28 +349,30 @@ def train_lean_ppo(
                 phi = phi_next
                 ep_return += rew
                 if done.any():
-                    if shp.lateral_lead:  # the reset cars' new scenes
-                        ahead = shp.lateral_ahead(env.scenario_names, wheelbase)
-                    # the reset cars start from their new scenes' potential
-                    phi = np.where(done, potential(info["distance"], info["heading_error"],
-                                                   info["speed"], info["state"], env.goals_pose,
-                                                   ahead),
-                                   phi_next)  # fmt: skip
-                    fin = info["final_info"]
-                    succ = np.asarray(fin["is_success"], dtype=bool)
-                    for i in np.flatnonzero(done & ~near.near):
-                        ep_success.append(float(succ[i]))
-                        ep_returns.append(float(ep_return[i]))
-                    ep_return[done] = 0.0
-                    near.finished(done, succ)
-                    new_obs, moved, d0, h0 = near.restart(env, done, share)
-                    if new_obs is not None:
-                        obs = new_obs
-                        phi[moved] = potential(d0, h0, np.zeros(moved.size), env.state[moved],
-                                               env.goals_pose[moved], ahead[moved])  # fmt: skip
+                    succ = np.asarray(info["final_info"]["is_success"], dtype=bool)
+                    obs = ended(done, succ, info, obs, share)
+                cut = None
+                if cfg.stall_cut:
+                    xy = env.state[:, :2]
+                    moving = done | (np.hypot(*(xy - anchor_xy).T) > cfg.stall_radius)
+                    anchor_xy[moving] = xy[moving]
+                    still = np.where(moving, 0, still + 1)
+                    if (still >= cfg.stall_cut).any():
+                        cut = still >= cfg.stall_cut
+                        cut_idx = np.flatnonzero(cut)
+                        with torch.no_grad():
+                            v_cut = policy.predict_values(torch.as_tensor(obs[cut_idx]))
+                        obs, cut_info = env.reset(options={"reset_mask": cut})
+                        obs = ended(cut, np.zeros(n, dtype=bool), cut_info, obs, share)
+                        anchor_xy[cut] = env.state[cut, :2]
+                        still[cut] = 0
+                        cuts += cut_idx.size
+                        done = done | cut
                 if scaler is not None:
                     scaler.update(r, done)
                     r = r / scaler.std
+                if cut is not None:  # a cut episode goes on in its value, as a time limit's
+                    r[cut_idx] += cfg.gamma * v_cut.squeeze(-1).numpy().astype(np.float64)
                 if trunc.any():  # bootstrap the cut episodes from their last observation
                     idx = np.flatnonzero(trunc & ~term)
                     if idx.size:
@@ -375,6 +408,7 @@ def train_lean_ppo(
             stats["train_difficulty"] = env.difficulty
             stats["start_radius"] = near.radius if share > 0 else 0.0
             stats["near_share"] = share
+            stats["stall_cuts"] = cuts
             if share > 0:
                 stats["near_success"] = near.last_rate
             if ep_success:
@@ -451,6 +485,7 @@ def train_lean_ppo(
         "validation_seeds": [int(val_seeds[0]), int(val_seeds[-1])] if val_seeds else [],
         "eval": rows,
         "reward_scale": scaler.std if scaler is not None else 1.0,
+        "stall_cuts": cuts,
         "best_success_rate": best,
         "final_success_rate": rows[-1]["success_rate"] if rows else math.nan,
         **(extra or {}),

@@ -111,6 +111,8 @@ class RLConfig:
     activation: str = "tanh"
     log_std_init: float = -0.5
     goal_zoom: float = 0.5
+    stall_cut: int = 0
+    stall_radius: float = 0.3
 
     @property
     def lean(self) -> bool:
@@ -132,6 +134,10 @@ class RLConfig:
         check_int(own, "epochs", self.epochs, lo=1)
         check_int(own, "minibatch", self.minibatch, lo=1)
         check_int(own, "value_warmup", self.value_warmup, lo=0)
+        check_int(own, "stall_cut", self.stall_cut, lo=0)
+        check_number(own, "stall_radius", self.stall_radius, 0.0, 100.0, lo_open=True)
+        if self.stall_cut and not self.lean:
+            raise ValueError("--stall-cut needs the lean loop (--algo ppo --vec native)")
         for name in ("ent_coef", "shaping", "shaping_lateral", "shaping_heading", "anchor"):
             check_number(own, name, getattr(self, name), lo=0.0)
         check_number(own, "curriculum_threshold", self.curriculum_threshold, 0.0, 1.0)
@@ -440,6 +446,8 @@ def _train_lean(args: RLConfig, command: str, out: Path) -> dict[str, Any]:
         eval_every=max(1, args.eval_freq // per_update),
         eval_episodes=args.eval_episodes,
         threads=args.threads,
+        stall_cut=args.stall_cut,
+        stall_radius=args.stall_radius,
         shaping=Shaping(
             scale=args.shaping,
             lateral=args.shaping_lateral,

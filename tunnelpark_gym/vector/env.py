@@ -59,7 +59,11 @@ class TunnelParkVectorEnv(gym.vector.VectorEnv):
     * Seeding: ``reset(seed=s)`` seeds sub-env i with ``s + i`` (a list gives one seed per
       sub-env), as Gymnasium's Sync/Async vector envs do; ``seed=None`` keeps the generators.
     * ``reset(options=...)`` takes the single env's options (``scenario``, ``family``,
-      ``difficulty``, ``start``), applied to every sub-env.
+      ``difficulty``, ``start``), applied to every sub-env; with ``options["reset_mask"]``
+      (a bool array of N, as Gymnasium's vector envs take it) only the masked sub-envs begin
+      new episodes (with their seeds and the other options), the rest keep theirs. A masked
+      reset without seeds or other options draws each sub-env's next scene, as its autoreset
+      would (a training loop cutting episodes short uses it).
     * Autoreset: ``metadata["autoreset_mode"]`` is ``AutoresetMode.SAME_STEP``: a sub-env that
       terminates or truncates is reset inside the same ``step``; the returned observation and
       info are the new episode's, the finished episode's last ones are in
@@ -212,15 +216,31 @@ class TunnelParkVectorEnv(gym.vector.VectorEnv):
             seeds = list(seed)
             if len(seeds) != n:
                 raise ValueError(f"reset seed: {len(seeds)} seeds for {n} sub-envs")
+        options = dict(options) if options is not None else None
+        mask = None
+        if options and "reset_mask" in options:
+            mask = _reset_mask(options.pop("reset_mask"), n)
+            if self._scenarios[0] is None:
+                raise gym.error.ResetNeeded(
+                    'call reset() before reset(options={"reset_mask": ...})'
+                )
         opts = _check_options(options)
+        idx = self._all if mask is None else np.flatnonzero(mask)
+        if mask is not None and not opts and all(seeds[i] is None for i in idx):
+            for i in idx.tolist():  # the autoreset's path: the scenes drawn ahead stay valid
+                self._reset_one(i, None, {})
+                self._refill(i)
+            kernels.step_cars(self, idx, False)
+            info, _ = self._outcome()
+            return self._observation(), info
         self._drop_ahead()
         saved = self._snapshot()
         try:
-            for i in range(n):
+            for i in idx.tolist():
                 self._reset_one(i, seeds[i], opts)
-            kernels.step_cars(self, self._all, False)
-            if "start" in opts and self.collision.any():
-                bad = np.flatnonzero(self.collision).tolist()
+            kernels.step_cars(self, idx, False)
+            if "start" in opts and self.collision[idx].any():
+                bad = idx[self.collision[idx]].tolist()
                 raise ValueError(
                     f'options["start"] {list(self.state[bad[0]])} collides with an obstacle '
                     f"(sub-envs {bad})"
@@ -564,6 +584,19 @@ class TunnelParkGoalVectorEnv(TunnelParkVectorEnv):
     def compute_reward(self, achieved_goal, desired_goal, info):
         """``TunnelParkGoal-v0``'s ``compute_reward`` (vectorised, the step reward)."""
         return self._template.compute_reward(achieved_goal, desired_goal, info)
+
+
+def _reset_mask(mask, n: int) -> np.ndarray:
+    """``options["reset_mask"]`` checked as Gymnasium's vector envs check it."""
+    if not isinstance(mask, np.ndarray):
+        raise TypeError(f'options["reset_mask"] must be a numpy array, got {type(mask).__name__}')
+    if mask.shape != (n,):
+        raise ValueError(f'options["reset_mask"] must have shape ({n},), got {mask.shape}')
+    if mask.dtype != np.bool_:
+        raise TypeError(f'options["reset_mask"] must have dtype bool, got {mask.dtype}')
+    if not mask.any():
+        raise ValueError('options["reset_mask"] must mask at least one sub-env')
+    return mask
 
 
 def _row(obs, i: int):
