@@ -88,6 +88,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="the potential's weight (per rad) of the heading error",
     )  # fmt: skip
     lean.add_argument(
+        "--shaping-position", type=float, default=1.0,
+        help="the potential's weight (per m) of the distance to the goal",
+    )  # fmt: skip
+    lean.add_argument(
+        "--shaping-reeds-shepp", type=float, default=0.0,
+        help="the potential's weight (per m) of the shortest Reeds-Shepp path to the goal pose "
+             "(at the car's turning radius, obstacles ignored)",
+    )  # fmt: skip
+    lean.add_argument(
         "--shaping-lateral-lead", action="store_true",
         help="measure that offset at the leading axle: the front axle in bays entered forwards",
     )  # fmt: skip

@@ -69,6 +69,25 @@ def test_shaping_potential_by_hand():
         Shaping(scale=-1.0)
 
 
+def test_reeds_shepp_term_is_the_manoeuvre_a_car_still_has_to_drive():
+    """The path length from the car's pose to its goal's at turning radius r: a car 2 m
+    straight behind its goal drives 2 m; one on the goal 0.16 rad off turns 0.16 r; one 0.3 m
+    to the side needs a manoeuvre far longer than 0.3 m; the goal's own pose costs nothing."""
+    r = 3.3
+    goal = np.array([[5.0, -1.0, 0.0, 1.0]] * 4)  # heading +y
+    state = np.array([[5.0, -3.0, math.pi / 2], [5.0, -1.0, math.pi / 2 + 0.16],
+                      [5.3, -1.0, math.pi / 2], [5.0, -1.0, math.pi / 2]])  # fmt: skip
+    path = Shaping.path_length(state, goal, r)
+    np.testing.assert_allclose(path[[0, 1, 3]], [2.0, 0.16 * r, 0.0], atol=1e-9)
+    assert path[2] > 2.0
+    s = Shaping(position=0.0, heading=0.0, speed=0.0, reeds_shepp=2.0)
+    np.testing.assert_allclose(s.potential(np.zeros(4), np.zeros(4), np.zeros(4), 0.0, path),
+                               -2.0 * path)  # fmt: skip
+    assert Shaping().potential(1.0, 0.0, 0.0, 0.0, 99.0) == -1.0  # off by default
+    with pytest.raises(ValueError, match="Shaping.reeds_shepp"):
+        Shaping(reeds_shepp=-1.0)
+
+
 def test_gaussian_kl_matches_torch():
     mu_p, ls_p = torch.tensor([[0.1, -0.3]]), torch.tensor([[-1.0, -0.5]])
     mu_q, ls_q = torch.tensor([[0.4, 0.2]]), torch.tensor([[-0.7, -1.2]])

@@ -42,7 +42,13 @@ class Shaping:
     once inside). With ``lateral_lead`` the offset is the leading axle's: in scenes entered
     forwards (:func:`scene_kind` ending ``":forward"``) the front axle, which enters the bay
     first and must be on its axis, with the heading right, before the car is in; elsewhere P
-    (:meth:`lateral_ahead`). ``scale`` 0 switches shaping off."""
+    (:meth:`lateral_ahead`). ``reeds_shepp`` > 0 also counts, per m, the length of the
+    shortest Reeds-Shepp path from the car's pose to the goal's at the car's minimum turning
+    radius (:meth:`path_length`; obstacles ignored): the distance a car that turns no tighter
+    than it can still has to drive, forwards and backwards, so a heading error or a sideways
+    offset costs the manoeuvre that removes it (0.3 m sideways: 2.8 m of path) and a nose-in
+    approach pays for starting its turn one radius before the bay's axis. With it the other
+    weights may be 0. ``scale`` 0 switches shaping off."""
 
     scale: float = 1.0
     position: float = 1.0
@@ -50,21 +56,37 @@ class Shaping:
     speed: float = 0.5
     lateral: float = 0.0
     lateral_lead: bool = False
+    reeds_shepp: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("scale", "position", "heading", "speed", "lateral"):
+        for name in ("scale", "position", "heading", "speed", "lateral", "reeds_shepp"):
             check_number("Shaping", name, getattr(self, name), lo=0.0)
         if not isinstance(self.lateral_lead, bool):
             raise ValueError(f"Shaping.lateral_lead must be a bool, got {self.lateral_lead!r}")
 
-    def potential(self, distance, heading_error, speed, lateral=0.0) -> np.ndarray:
+    def potential(self, distance, heading_error, speed, lateral=0.0, path=0.0) -> np.ndarray:
         d = np.asarray(distance, dtype=np.float64)
-        return -(
+        phi = -(
             self.position * d
             + self.lateral * np.abs(np.asarray(lateral, dtype=np.float64))
             + self.heading * np.abs(np.asarray(heading_error, dtype=np.float64))
             + self.speed * np.asarray(speed, dtype=np.float64) / (1.0 + d)
         )
+        if self.reeds_shepp:
+            phi = phi - self.reeds_shepp * np.asarray(path, dtype=np.float64)
+        return phi
+
+    @staticmethod
+    def path_length(state, goal_pose, radius: float) -> np.ndarray:
+        """Length (m) of the shortest Reeds-Shepp path from each car's pose to its goal's, at
+        turning radius ``radius`` (m): ``state`` (n, >= 3) [x, y, theta, ...], ``goal_pose``
+        (n, 4) [x, y, cos, sin]."""
+        from planners.coarse.reeds_shepp import rs_length
+
+        st = np.asarray(state, dtype=np.float64)
+        g = np.asarray(goal_pose, dtype=np.float64)
+        goal = np.column_stack([g[:, 0], g[:, 1], np.arctan2(g[:, 3], g[:, 2])])
+        return rs_length(st[:, :3], goal, radius)
 
     def lateral_ahead(self, scenario_names, wheelbase: float) -> np.ndarray:
         """Per car, how far ahead of P (m) the lateral offset is measured: ``wheelbase`` for

@@ -261,8 +261,11 @@ def train_lean_ppo(
     wheelbase = env.vehicle.wheelbase
     ahead = shp.lateral_ahead(env.scenario_names, wheelbase)  # where each car's y is measured
 
+    turning = wheelbase / math.tan(env.vehicle.phi_max)  # P's smallest turning radius
+
     def potential(d, h, v, states, goals, at):  # Phi of cars in these states and goals
-        return shp.potential(d, h, v, shp.lateral_offset(states, goals, at))
+        path = shp.path_length(states, goals, turning) if shp.reeds_shepp else 0.0
+        return shp.potential(d, h, v, shp.lateral_offset(states, goals, at), path)
 
     phi = potential(info["distance"], info["heading_error"], info["speed"], info["state"],
                     env.goals_pose, ahead)  # fmt: skip

@@ -97,6 +97,8 @@ class RLConfig:
     shaping_lateral: float = 0.0
     shaping_lateral_lead: bool = False
     shaping_heading: float = 1.0
+    shaping_position: float = 1.0
+    shaping_reeds_shepp: float = 0.0
     difficulty_start: float | None = None
     curriculum_threshold: float = 0.6
     start_share: float = 0.0
@@ -138,7 +140,8 @@ class RLConfig:
         check_number(own, "stall_radius", self.stall_radius, 0.0, 100.0, lo_open=True)
         if self.stall_cut and not self.lean:
             raise ValueError("--stall-cut needs the lean loop (--algo ppo --vec native)")
-        for name in ("ent_coef", "shaping", "shaping_lateral", "shaping_heading", "anchor"):
+        for name in ("ent_coef", "shaping", "shaping_lateral", "shaping_heading",
+                     "shaping_position", "shaping_reeds_shepp", "anchor"):  # fmt: skip
             check_number(own, name, getattr(self, name), lo=0.0)
         check_number(own, "curriculum_threshold", self.curriculum_threshold, 0.0, 1.0)
         check_number(own, "start_share", self.start_share, 0.0, 1.0)
@@ -453,6 +456,8 @@ def _train_lean(args: RLConfig, command: str, out: Path) -> dict[str, Any]:
             lateral=args.shaping_lateral,
             lateral_lead=args.shaping_lateral_lead,
             heading=args.shaping_heading,
+            position=args.shaping_position,
+            reeds_shepp=args.shaping_reeds_shepp,
         ),
         curriculum=Curriculum(start=args.difficulty_start, threshold=args.curriculum_threshold),
         starts=StartCurriculum(
