@@ -287,10 +287,11 @@ def train_lean_ppo(
         near.finished(mask, succ)
         if shp.lateral_lead:  # the reset cars' new scenes
             ahead = shp.lateral_ahead(env.scenario_names, wheelbase)
-        phi = np.where(mask, potential(new_info["distance"], new_info["heading_error"],
-                                       new_info["speed"], new_info["state"], env.goals_pose,
-                                       ahead),
-                       phi)  # fmt: skip
+        m = np.flatnonzero(mask)  # only those cars' potentials: the path term is not cheap
+        phi = phi.copy()
+        phi[m] = potential(new_info["distance"][m], new_info["heading_error"][m],
+                           new_info["speed"][m], new_info["state"][m], env.goals_pose[m],
+                           ahead[m])  # fmt: skip
         new_obs, moved, d0, h0 = near.restart(env, mask, share)
         if new_obs is None:
             return obs_now
