@@ -232,6 +232,8 @@ class TunnelParkVectorEnv(gym.vector.VectorEnv):
                 self._refill(i)
             kernels.step_cars(self, idx, False)
             info, _ = self._outcome()
+            if self.render_mode == "human":
+                self.render()
             return self._observation(), info
         self._drop_ahead()
         saved = self._snapshot()
