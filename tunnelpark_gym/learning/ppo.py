@@ -377,7 +377,7 @@ def train_lean_ppo(
                     r = r / scaler.std
                 if cut is not None:  # a cut episode goes on in its value, as a time limit's
                     r[cut_idx] += cfg.gamma * v_cut.squeeze(-1).numpy().astype(np.float64)
-                if trunc.any():  # bootstrap the cut episodes from their last observation
+                if trunc.any():  # bootstrap the time-limited episodes from their last observation
                     idx = np.flatnonzero(trunc & ~term)
                     if idx.size:
                         fo = np.stack([info["final_obs"][i] for i in idx])
