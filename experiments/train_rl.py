@@ -79,26 +79,19 @@ def build_parser() -> argparse.ArgumentParser:
         "--shaping", type=float, default=1.0,
         help="weight of the progress shaping Phi(s') - Phi(s) (0: the env's reward only)",
     )  # fmt: skip
-    lean.add_argument(
-        "--shaping-lateral", type=float, default=0.0,
-        help="the potential's weight (per m) of the car's offset sideways off the goal's axis",
-    )  # fmt: skip
-    lean.add_argument(
-        "--shaping-heading", type=float, default=1.0,
-        help="the potential's weight (per rad) of the heading error",
-    )  # fmt: skip
-    lean.add_argument(
-        "--shaping-position", type=float, default=1.0,
-        help="the potential's weight (per m) of the distance to the goal",
-    )  # fmt: skip
-    lean.add_argument(
-        "--shaping-reeds-shepp", type=float, default=0.0,
-        help="the potential's weight (per m) of the shortest Reeds-Shepp path to the goal pose "
-             "(at the car's turning radius, obstacles ignored)",
-    )  # fmt: skip
+    for name, default, unit, what in (
+        ("lateral", 0.0, "m", "the car's offset sideways off the goal's axis"),
+        ("heading", 1.0, "rad", "the heading error"),
+        ("position", 1.0, "m", "the distance to the goal"),
+        ("reeds-shepp", 0.0, "m", "the shortest Reeds-Shepp path to the goal pose (at the "
+                                  "car's turning radius, obstacles ignored)"),
+    ):  # fmt: skip
+        lean.add_argument(f"--shaping-{name}", type=float, default=default,
+                          help=f"the potential's weight (per {unit}) of {what}")  # fmt: skip
     lean.add_argument(
         "--shaping-lateral-lead", action="store_true",
-        help="measure that offset at the leading axle: the front axle in bays entered forwards",
+        help="measure the sideways offset at the leading axle: the front axle in bays entered "
+             "forwards",
     )  # fmt: skip
     lean.add_argument(
         "--difficulty-start", type=float, default=None,

@@ -261,7 +261,7 @@ def train_lean_ppo(
     wheelbase = env.vehicle.wheelbase
     ahead = shp.lateral_ahead(env.scenario_names, wheelbase)  # where each car's y is measured
 
-    turning = wheelbase / math.tan(env.vehicle.phi_max)  # P's smallest turning radius
+    turning = env.vehicle.min_turn_radius
 
     def potential(d, h, v, states, goals, at):  # Phi of cars in these states and goals
         path = shp.path_length(states, goals, turning) if shp.reeds_shepp else 0.0

@@ -227,11 +227,7 @@ class TunnelParkVectorEnv(gym.vector.VectorEnv):
         opts = _check_options(options)
         idx = self._all if mask is None else np.flatnonzero(mask)
         if mask is not None and not opts and all(seeds[i] is None for i in idx):
-            for i in idx.tolist():  # the autoreset's path: the scenes drawn ahead stay valid
-                self._reset_one(i, None, {})
-                self._refill(i)
-            kernels.step_cars(self, idx, False)
-            info, _ = self._outcome()
+            info = self._autoreset(idx)
             if self.render_mode == "human":
                 self.render()
             return self._observation(), info
@@ -255,6 +251,15 @@ class TunnelParkVectorEnv(gym.vector.VectorEnv):
         if self.render_mode == "human":
             self.render()
         return self._observation(), info
+
+    def _autoreset(self, idx: np.ndarray) -> dict[str, Any]:
+        """Sub-envs ``idx`` begin their next episodes as an autoreset does (no seed, no
+        options: the scenes drawn ahead stay valid); returns every sub-env's info."""
+        for i in idx.tolist():
+            self._reset_one(i, None, {})
+            self._refill(i)
+        kernels.step_cars(self, idx, False)
+        return self._outcome()[0]
 
     def _reset_one(self, i: int, seed: int | None, opts: dict) -> None:
         """Sub-env i as ``TunnelParkEnv.reset(seed=seed, options=opts)`` leaves it."""
@@ -482,11 +487,7 @@ class TunnelParkVectorEnv(gym.vector.VectorEnv):
                 if not key.startswith("_"):
                     final_info[key] = value
                     final_info["_" + key] = mask
-            for i in idx.tolist():
-                self._reset_one(i, None, {})
-                self._refill(i)
-            kernels.step_cars(self, idx, False)
-            info, _ = self._outcome()
+            info = self._autoreset(idx)
             obs = self._observation()
             info["final_obs"], info["_final_obs"] = final_obs, mask
             info["final_info"], info["_final_info"] = final_info, mask
