@@ -85,6 +85,8 @@ def build_parser() -> argparse.ArgumentParser:
         ("position", 1.0, "m", "the distance to the goal"),
         ("reeds-shepp", 0.0, "m", "the shortest Reeds-Shepp path to the goal pose (at the "
                                   "car's turning radius, obstacles ignored)"),
+        ("geodesic", 0.0, "m", "the mean distance of the car's rear and front axles from the "
+                               "goal's, round the obstacles"),
     ):  # fmt: skip
         lean.add_argument(f"--shaping-{name}", type=float, default=default,
                           help=f"the potential's weight (per {unit}) of {what}")  # fmt: skip

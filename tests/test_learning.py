@@ -713,7 +713,7 @@ def test_train_rl_passes_the_start_curriculum_options_on(tmp_path):
          "--start-shrink-below", "0.2", "--max-episode-steps", "4", "--out", str(out),
          "--shaping-lateral", "0.5", "--shaping-lateral-lead", "--shaping-heading", "2",
          "--stall-cut", "40", "--stall-radius", "0.5", "--shaping-position", "0.5",
-         "--shaping-reeds-shepp", "1.5", "--no-progress"]
+         "--shaping-reeds-shepp", "1.5", "--shaping-geodesic", "0.7", "--no-progress"]
     )  # fmt: skip
     assert rc == 0
     config = json.loads((out / "run.json").read_text())["config"]
@@ -725,6 +725,7 @@ def test_train_rl_passes_the_start_curriculum_options_on(tmp_path):
     assert shaping["lateral"] == 0.5 and shaping["lateral_lead"] is True
     assert shaping["heading"] == 2.0
     assert shaping["position"] == 0.5 and shaping["reeds_shepp"] == 1.5
+    assert shaping["geodesic"] == 0.7
 
 
 def test_train_rl_ppo_starts_from_a_bc_model(tmp_path):

@@ -48,7 +48,11 @@ class Shaping:
     than it can still has to drive, forwards and backwards, so a heading error or a sideways
     offset costs the manoeuvre that removes it (0.3 m sideways: 2.8 m of path) and a nose-in
     approach pays for starting its turn one radius before the bay's axis. With it the other
-    weights may be 0. ``scale`` 0 switches shaping off."""
+    weights may be 0. ``geodesic`` > 0 counts, per m, the mean obstacle-aware distance of the
+    car's rear and front axles from the goal's
+    (:class:`~tunnelpark_gym.learning.geodesic.AxleDistances`): it goes round the parked cars
+    and costs a car parked the wrong way round about a wheelbase. ``scale`` 0 switches shaping
+    off."""
 
     scale: float = 1.0
     position: float = 1.0
@@ -57,14 +61,18 @@ class Shaping:
     lateral: float = 0.0
     lateral_lead: bool = False
     reeds_shepp: float = 0.0
+    geodesic: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("scale", "position", "heading", "speed", "lateral", "reeds_shepp"):
+        for name in ("scale", "position", "heading", "speed", "lateral", "reeds_shepp",
+                     "geodesic"):  # fmt: skip
             check_number("Shaping", name, getattr(self, name), lo=0.0)
         if not isinstance(self.lateral_lead, bool):
             raise ValueError(f"Shaping.lateral_lead must be a bool, got {self.lateral_lead!r}")
 
-    def potential(self, distance, heading_error, speed, lateral=0.0, path=0.0) -> np.ndarray:
+    def potential(
+        self, distance, heading_error, speed, lateral=0.0, path=0.0, axles=0.0
+    ) -> np.ndarray:
         d = np.asarray(distance, dtype=np.float64)
         phi = -(
             self.position * d
@@ -74,6 +82,8 @@ class Shaping:
         )
         if self.reeds_shepp:
             phi = phi - self.reeds_shepp * np.asarray(path, dtype=np.float64)
+        if self.geodesic:
+            phi = phi - self.geodesic * np.asarray(axles, dtype=np.float64)
         return phi
 
     @staticmethod

@@ -13,7 +13,8 @@ keeps the same pieces, in tensors:
   CleanRL; a truncated episode bootstraps from the value of its final observation;
 * :class:`~tunnelpark_gym.learning.curricula.Shaping`: the progress ``Phi(s') - Phi(s)`` of a
   potential of the goal distance, heading error, speed and (optionally) the offset sideways
-  off the goal's axis (not ``gamma Phi(s') - Phi(s)``,
+  off the goal's axis, the Reeds-Shepp length or the obstacle-aware axle distances of
+  :mod:`~tunnelpark_gym.learning.geodesic` (not ``gamma Phi(s') - Phi(s)``,
   which with ``gamma < 1`` pays for standing far from the goal), from the env's infos, added
   to the env's reward; then the reward is divided by a running standard deviation of the
   discounted return (as SB3's ``VecNormalize``);
@@ -263,9 +264,17 @@ def train_lean_ppo(
 
     turning = env.vehicle.min_turn_radius
 
-    def potential(d, h, v, states, goals, at):  # Phi of cars in these states and goals
+    axles = None
+    if shp.geodesic:  # obstacle-aware axle distances: fields per scene, rebuilt on resets
+        from .geodesic import AxleDistances
+
+        axles = AxleDistances(n, wheelbase)
+        axles.refresh(env)
+
+    def potential(d, h, v, states, goals, at, idx=None):  # Phi of cars idx (default all)
         path = shp.path_length(states, goals, turning) if shp.reeds_shepp else 0.0
-        return shp.potential(d, h, v, shp.lateral_offset(states, goals, at), path)
+        geo = axles.distance(states, idx) if axles is not None else 0.0
+        return shp.potential(d, h, v, shp.lateral_offset(states, goals, at), path, geo)
 
     phi = potential(info["distance"], info["heading_error"], info["speed"], info["state"],
                     env.goals_pose, ahead)  # fmt: skip
@@ -288,15 +297,17 @@ def train_lean_ppo(
         if shp.lateral_lead:  # the reset cars' new scenes
             ahead = shp.lateral_ahead(env.scenario_names, wheelbase)
         m = np.flatnonzero(mask)  # only those cars' potentials: the path term is not cheap
+        if axles is not None:  # their new scenes' fields
+            axles.refresh(env, m)
         phi = phi.copy()
         phi[m] = potential(new_info["distance"][m], new_info["heading_error"][m],
                            new_info["speed"][m], new_info["state"][m], env.goals_pose[m],
-                           ahead[m])  # fmt: skip
+                           ahead[m], m)  # fmt: skip
         new_obs, moved, d0, h0 = near.restart(env, mask, share)
         if new_obs is None:
             return obs_now
         phi[moved] = potential(d0, h0, np.zeros(moved.size), env.state[moved],
-                               env.goals_pose[moved], ahead[moved])  # fmt: skip
+                               env.goals_pose[moved], ahead[moved], moved)  # fmt: skip
         return new_obs
 
     D = obs.shape[1]

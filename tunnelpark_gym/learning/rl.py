@@ -99,6 +99,7 @@ class RLConfig:
     shaping_heading: float = 1.0
     shaping_position: float = 1.0
     shaping_reeds_shepp: float = 0.0
+    shaping_geodesic: float = 0.0
     difficulty_start: float | None = None
     curriculum_threshold: float = 0.6
     start_share: float = 0.0
@@ -141,7 +142,8 @@ class RLConfig:
         if self.stall_cut and not self.lean:
             raise ValueError("--stall-cut needs the lean loop (--algo ppo --vec native)")
         for name in ("ent_coef", "shaping", "shaping_lateral", "shaping_heading",
-                     "shaping_position", "shaping_reeds_shepp", "anchor"):  # fmt: skip
+                     "shaping_position", "shaping_reeds_shepp", "shaping_geodesic",
+                     "anchor"):  # fmt: skip
             check_number(own, name, getattr(self, name), lo=0.0)
         check_number(own, "curriculum_threshold", self.curriculum_threshold, 0.0, 1.0)
         check_number(own, "start_share", self.start_share, 0.0, 1.0)
@@ -458,6 +460,7 @@ def _train_lean(args: RLConfig, command: str, out: Path) -> dict[str, Any]:
             heading=args.shaping_heading,
             position=args.shaping_position,
             reeds_shepp=args.shaping_reeds_shepp,
+            geodesic=args.shaping_geodesic,
         ),
         curriculum=Curriculum(start=args.difficulty_start, threshold=args.curriculum_threshold),
         starts=StartCurriculum(
