@@ -7,7 +7,7 @@ what each round does and writes).
         [--noise SIGMA]
         [--beta0 B --beta-decay D] [--epochs E --epochs-per-round E2] [--from-scratch]
         [--workers K] [--ray ADDRESS] [--max-episode-steps 300] [--label-budget 60]
-        [--difficulty 0.5] [--rollout-difficulties D [D ...]] [--family-weights weakest]
+        [--difficulty 0.5] [--rollout-difficulties D [D ...]] [--family-weights weakest|weakest-cell]
         [--init-fit] [--eval-episodes N] [--labels expert|follow|replan|restart]
         [--plan-margins M [M ...]] [--speed-cap V] [--coarse-margins]
         [--overwrite] [--config FILE] [BC and network options of train_bc]
@@ -78,17 +78,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--epochs", type=int, default=d.epochs, help="round 0 (and --from-scratch)")
     p.add_argument("--epochs-per-round", type=int, default=d.epochs_per_round)
     p.add_argument("--from-scratch", action="store_true", help="retrain a fresh net every round")
-    p.add_argument("--difficulty", type=float, default=d.difficulty,
-                   help="scenario difficulty of the rollouts and the validation")
+    p.add_argument(
+        "--difficulty",
+        type=float,
+        default=d.difficulty,
+        help="scenario difficulty of the rollouts and the validation",
+    )
     p.add_argument(
         "--rollout-difficulties", type=float, nargs="+", default=None, metavar="D",
         help="the rounds' rollouts take these difficulties in turn (validation stays at "
         "--difficulty)",
     )  # fmt: skip
     p.add_argument(
-        "--family-weights", choices=["equal", "weakest"], default=d.family_weights,
+        "--family-weights", choices=["equal", "weakest", "weakest-cell"],
+        default=d.family_weights,
         help="'weakest': share the round's rollouts (episodes-per-round x families) by each "
-        "family's last measured failure rate (its validation with --eval-episodes)",
+        "family's last measured failure rate (its validation with --eval-episodes); "
+        "'weakest-cell': by each (family, --rollout-difficulties) cell's, validated at every "
+        "rollout difficulty, each cell's rollouts at its difficulty",
     )  # fmt: skip
     p.add_argument(
         "--init-fit", action="store_true",
@@ -255,8 +262,9 @@ def _validation_scorer(difficulty: float, workers: int):
     """Each round's validation: the success rate on the given seeds."""
     from tunnelpark_gym.learning.evaluation import success_rate
 
-    def fn(model_path: Path, family: str, seeds: list[int]) -> float:
-        return success_rate(str(model_path), family, seeds, difficulty, workers)
+    def fn(model_path: Path, family: str, seeds: list[int], at: float | None = None) -> float:
+        d = difficulty if at is None else at
+        return success_rate(str(model_path), family, seeds, d, workers)
 
     return fn
 

@@ -625,6 +625,66 @@ def test_dagger_warm_fits_the_init_model_and_shares_rollouts_by_failure(minari_d
         DaggerConfig(difficulties=(0.5, 1.5))
 
 
+def test_weakest_cell_puts_the_rollouts_at_the_difficulty_where_a_family_fails(
+    minari_dir, tmp_path
+):
+    """--family-weights weakest-cell: validation at every rollout difficulty, and the next
+    round's rollouts shared by (family, difficulty) failure, each at its cell's difficulty."""
+    from tunnelpark_gym.learning.bc import fit
+    from tunnelpark_gym.learning.dagger import DaggerConfig, family_shares, run_dagger
+
+    demos, _ = L.load_minari(minari_dir, success_only=False)
+    env = gym.make(ENV_ID)
+    bc = L.BCConfig(epochs=1, batch_size=32, val_fraction=0.2, seed=3)
+    model, norm, *_ = fit(demos, env.observation_space, L.PolicySpec((16,)), bc, False)
+    path = L.export_ppo(model, norm, tmp_path / "bc", {})
+    cfg = DaggerConfig(
+        families=("parallel", "perpendicular"), rounds=1, episodes_per_round=4, beta0=0.0,
+        epochs=1, epochs_per_round=1, seed=5, bc=bc, policy=L.PolicySpec((16,)),
+        family_weights="weakest-cell", difficulties=(0.1, 0.9), difficulty=0.1,
+        eval_episodes=1,
+    )  # fmt: skip
+    asked, seen = [], []
+
+    def fake_eval(model_path, family, seeds, at=None):  # parallel fails at 0.9 only
+        asked.append((family, at))
+        return 0.0 if (family, at) == ("parallel", 0.9) else 1.0
+
+    class Spy(L.Collector):
+        def run(self, tasks, *a, **k):
+            seen.extend(tasks)
+            return super().run(tasks, *a, **k)
+
+    out = tmp_path / "d"
+    with Spy(1, SHORT, stub_factory) as col:
+        stats = run_dagger(cfg, out, col, demos, evaluate_fn=fake_eval, progress=False,
+                           init_model=L.load_for_training(path))  # fmt: skip
+    # each round: the main validation at --difficulty, then the other difficulty's cells
+    assert asked[:4] == [("parallel", None), ("perpendicular", None),
+                         ("parallel", 0.9), ("perpendicular", 0.9)]  # fmt: skip
+    assert stats[0].eval_cells == {"parallel@0.1": 1.0, "perpendicular@0.1": 1.0,
+                                   "parallel@0.9": 0.0, "perpendicular@0.9": 1.0}  # fmt: skip
+    want = family_shares({"parallel@0.1": 0.0, "parallel@0.9": 1.0, "perpendicular@0.1": 0.0,
+                          "perpendicular@0.9": 0.0},
+                         ["parallel@0.1", "parallel@0.9", "perpendicular@0.1",
+                          "perpendicular@0.9"], 8)  # fmt: skip
+    assert want["parallel@0.9"] > want["parallel@0.1"]
+    assert stats[1].episodes_per_cell == want
+    got = {}
+    for _, s in seen:
+        key = f"{s.family}@{s.difficulty:g}"
+        got[key] = got.get(key, 0) + 1
+    assert got == {k: v for k, v in want.items() if v}
+    with open(out / "rounds.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert rows[0]["eval_success_parallel@0.9"] == "0.0"
+    assert rows[1]["episodes_parallel@0.9"] == str(want["parallel@0.9"])
+    with pytest.raises(ValueError, match="eval_episodes"):
+        DaggerConfig(family_weights="weakest-cell", difficulties=(0.5, 0.9))
+    with pytest.raises(ValueError, match="duplicates"):
+        DaggerConfig(family_weights="weakest-cell", difficulties=(0.5, 0.5), eval_episodes=1)
+
+
 def test_dagger_cli_validates(tmp_path):
     from experiments import train_dagger
 

@@ -77,7 +77,12 @@ __all__ = [
 LABELLER_NAMES = ("expert", "follow", "replan", "restart")
 
 #: how a round shares its rollouts between the families (:attr:`DaggerConfig.family_weights`)
-FAMILY_WEIGHTS = ("equal", "weakest")
+FAMILY_WEIGHTS = ("equal", "weakest", "weakest-cell")
+
+
+def cell_name(family: str, difficulty: float) -> str:
+    """The name of a (family, difficulty) cell: ``"parallel@0.9"``."""
+    return f"{family}@{difficulty:g}"
 
 
 def family_shares(failure: dict[str, float], families, total: int, floor: float = 0.25) -> dict:
@@ -149,7 +154,11 @@ class DaggerConfig:
     (empty: ``difficulty``; validation stays at ``difficulty``). ``family_weights``
     (:data:`FAMILY_WEIGHTS`): ``"equal"`` gives every family ``episodes_per_round`` rollouts,
     ``"weakest"`` shares the same total by the last measured failure rate of each family
-    (:func:`family_shares`), so the labelling budget goes where the learner fails."""
+    (:func:`family_shares`), so the labelling budget goes where the learner fails;
+    ``"weakest-cell"`` shares it by the failure rate of each (family, rollout difficulty) cell
+    (validation then runs at every one of ``difficulties``; needs ``eval_episodes`` > 0), and
+    each cell's rollouts are at its difficulty: a family solved at one difficulty and failing
+    at another gets its rollouts where it fails."""
 
     families: tuple[str, ...] = ("parallel", "perpendicular")
     rounds: int = 6
@@ -220,6 +229,17 @@ class DaggerConfig:
         for d in diffs:
             check_number(own, "difficulties[i]", d, 0.0, 1.0)
         object.__setattr__(self, "difficulties", tuple(float(d) for d in diffs))
+        if self.family_weights == "weakest-cell":
+            if self.eval_episodes == 0:
+                raise ValueError(
+                    f"{own}.family_weights 'weakest-cell' needs the per-round validation "
+                    "(eval_episodes > 0)"
+                )
+            if len(set(self.difficulties)) != len(self.difficulties):
+                raise ValueError(
+                    f"{own}.difficulties has duplicates {self.difficulties}: with "
+                    "'weakest-cell' each difficulty is one cell"
+                )
         from tunnelpark_gym.expert import ExpertConfig
 
         try:  # the expert's own checks (margins: a non-empty sequence of finite numbers >= 0)
@@ -243,6 +263,11 @@ class DaggerConfig:
             "speed_cap": self.speed_cap,
             "coarse_margins": self.coarse_margins,
         }
+
+    @property
+    def cell_difficulties(self) -> tuple[float, ...]:
+        """The rollout difficulties (``difficulties``, else ``(difficulty,)``)."""
+        return self.difficulties or (self.difficulty,)
 
     def rollout_difficulty(self, j: int) -> float:
         """The difficulty of a round's ``j``-th episode of a family: ``difficulties`` in turn
@@ -283,9 +308,11 @@ class RoundStats:
     train_seconds: float = 0.0
     val_mse: float = math.nan
     eval_success: dict[str, float] = field(default_factory=dict)
+    eval_cells: dict[str, float] = field(default_factory=dict)  # weakest-cell: per cell_name
     model: str = ""
     label_counts: dict[str, int] = field(default_factory=dict)  # labels of each kind, summed
     episodes_per_family: dict[str, int] = field(default_factory=dict)  # this round's rollouts
+    episodes_per_cell: dict[str, int] = field(default_factory=dict)  # the same per cell_name
 
 
 def _family_rates(records: Sequence[EpisodeRecord], families) -> tuple[dict, dict]:
@@ -381,7 +408,7 @@ def _run(config, out, collector, init_data, evaluate_fn, progress, command, init
             fit=config.init_fit,
         )  # fmt: skip
     if evaluate_fn is not None:
-        st0.eval_success = _evaluate(evaluate_fn, model_path, config)
+        st0.eval_success, st0.eval_cells = _evaluate(evaluate_fn, model_path, config)
     data.save(out / "data.npz")  # a stop later loses at most the round under way
     stats.append(st0)
     _write_summary(out, stats, config, command)
@@ -390,14 +417,19 @@ def _run(config, out, collector, init_data, evaluate_fn, progress, command, init
         beta = config.beta(r)
         st = RoundStats(r, beta)
         t1 = time.perf_counter()
-        st.episodes_per_family = _round_shares(config, stats)
+        plan = _round_plan(config, stats)
+        st.episodes_per_family = {f: len(ds) for f, ds in plan.items()}
+        if config.family_weights == "weakest-cell":
+            st.episodes_per_cell = {
+                cell_name(f, d): ds.count(d)
+                for f, ds in plan.items()
+                for d in config.cell_difficulties
+            }
         tasks = []
         for k, fam in enumerate(config.families):
-            seeds = config.round_seeds(r, k, st.episodes_per_family[fam])
-            for j, seed in enumerate(seeds):
-                s = RolloutSettings(
-                    fam, config.rollout_difficulty(j), beta=beta, label_budget=config.label_budget
-                )
+            seeds = config.round_seeds(r, k, len(plan[fam]))
+            for seed, d in zip(seeds, plan[fam], strict=True):
+                s = RolloutSettings(fam, d, beta=beta, label_budget=config.label_budget)
                 tasks.append((seed, s))
         try:
             recs = collector.run(
@@ -421,7 +453,7 @@ def _run(config, out, collector, init_data, evaluate_fn, progress, command, init
         bcr = BCConfig(**{**_fields(config.bc), "epochs": epochs, "seed": config.seed + r})
         model_path = _fit_round(model, normalizer, data, bcr, st, out, config, progress, command)
         if evaluate_fn is not None:
-            st.eval_success = _evaluate(evaluate_fn, model_path, config)
+            st.eval_success, st.eval_cells = _evaluate(evaluate_fn, model_path, config)
         data.save(out / "data.npz")  # a stop later loses at most the next round
         stats.append(st)
         _write_summary(out, stats, config, command)
@@ -433,6 +465,28 @@ def _run(config, out, collector, init_data, evaluate_fn, progress, command, init
     (out / "final.json").write_text(json.dumps(final_meta, indent=2) + "\n")
     plot_success(stats, config, out / "success_per_round.png")
     return stats
+
+
+def _round_plan(config: DaggerConfig, stats: Sequence[RoundStats]) -> dict[str, list[float]]:
+    """The difficulty of each rollout of the next round, per family: the families' shares
+    (:func:`_round_shares`) with the difficulties in turn, or with ``"weakest-cell"`` the
+    cells' shares by the last validation of each cell (equal before any)."""
+    if config.family_weights != "weakest-cell":
+        shares = _round_shares(config, stats)
+        return {f: [config.rollout_difficulty(j) for j in range(n)] for f, n in shares.items()}
+    fams, diffs = config.families, config.cell_difficulties
+    cells = [(f, d) for f in fams for d in diffs]
+    last = stats[-1].eval_cells if stats else {}
+    failure = {cell_name(f, d): 1.0 - last[cell_name(f, d)] for f, d in cells
+               if cell_name(f, d) in last}  # fmt: skip
+    shares = family_shares(failure, [cell_name(f, d) for f, d in cells],
+                           config.episodes_per_round * len(fams))  # fmt: skip
+    plan: dict[str, list[float]] = {f: [] for f in fams}
+    for f, d in cells:
+        plan[f] += [d] * shares[cell_name(f, d)]
+    for f in fams:  # data_seeds' stage size: at most 1000 rollouts of a family per round
+        plan[f] = plan[f][:1000]
+    return plan
 
 
 def _round_shares(config: DaggerConfig, stats: Sequence[RoundStats]) -> dict[str, int]:
@@ -517,11 +571,22 @@ def _fit_round(
     return path
 
 
-def _evaluate(evaluate_fn, model_path: Path, config: DaggerConfig) -> dict[str, float]:
-    return {
+def _evaluate(evaluate_fn, model_path: Path, config: DaggerConfig) -> tuple[dict, dict]:
+    """Validation success per family at ``difficulty``, and with ``"weakest-cell"`` per cell
+    (``evaluate_fn(model_path, family, seeds, difficulty)`` for the other difficulties)."""
+    main = {
         fam: float(evaluate_fn(model_path, fam, config.validation_seeds(k)))
         for k, fam in enumerate(config.families)
     }
+    cells: dict[str, float] = {}
+    if config.family_weights == "weakest-cell":
+        for d in config.cell_difficulties:
+            for k, fam in enumerate(config.families):
+                cells[cell_name(fam, d)] = (
+                    main[fam] if d == config.difficulty
+                    else float(evaluate_fn(model_path, fam, config.validation_seeds(k), d))
+                )  # fmt: skip
+    return main, cells
 
 
 _CSV_FIELDS = (
@@ -541,6 +606,10 @@ def _write_summary(out: Path, stats: Sequence[RoundStats], config: DaggerConfig,
         head += ["episodes_per_minute", "label_seconds_per_episode"]
         kinds = sorted({k for s in stats for k in s.label_counts})
         head += [f"labels_{k}" for k in kinds]
+        cells = [cell_name(f, d) for f in fams for d in config.cell_difficulties]
+        by_cell = config.family_weights == "weakest-cell"
+        if by_cell:
+            head += [f"eval_success_{c}" for c in cells] + [f"episodes_{c}" for c in cells]
         w.writerow(head)
         for s in stats:
             row = [getattr(s, k) for k in _CSV_FIELDS]
@@ -555,6 +624,9 @@ def _write_summary(out: Path, stats: Sequence[RoundStats], config: DaggerConfig,
                 s.label_seconds / s.episodes if s.episodes and s.label_seconds else math.nan,
             ]  # fmt: skip
             row += [s.label_counts.get(k, 0) for k in kinds]
+            if by_cell:
+                row += [s.eval_cells.get(c, math.nan) for c in cells]
+                row += [s.episodes_per_cell.get(c, 0) for c in cells]
             w.writerow(row)
     summary = {
         "command": command,
