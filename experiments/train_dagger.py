@@ -208,7 +208,7 @@ def main(argv: list[str] | None = None) -> int:
     workers = args.workers if (args.workers is not None or args.ray) else 2
     evaluate_fn = None
     if config.eval_episodes:
-        evaluate_fn = _validation_scorer(config.difficulty, workers or 2)
+        evaluate_fn = _validation_scorer(config.difficulty)
     t0 = time.perf_counter()
     env_kwargs = {"max_episode_steps": config.max_episode_steps}
     from tunnelpark_gym.learning.labeller import LABELLERS
@@ -258,13 +258,17 @@ def _stopped(stop: DaggerInterrupted) -> str:
     )
 
 
-def _validation_scorer(difficulty: float, workers: int):
-    """Each round's validation: the success rate on the given seeds."""
-    from tunnelpark_gym.learning.evaluation import success_rate
+def _validation_scorer(difficulty: float):
+    """Each round's validation: the success rate on the given seeds, all episodes at once in
+    one batched env (:func:`tunnelpark_gym.learning.ppo.evaluate_batched`: the same episodes as
+    ``experiments.evaluate``, tested; minutes faster than one env per episode)."""
+    from tunnelpark_gym.learning.model import load_ppo
+    from tunnelpark_gym.learning.ppo import evaluate_batched
 
     def fn(model_path: Path, family: str, seeds: list[int], at: float | None = None) -> float:
         d = difficulty if at is None else at
-        return success_rate(str(model_path), family, seeds, d, workers)
+        policy = load_ppo(model_path).policy
+        return float(evaluate_batched(policy, [family], d, list(seeds))[family]["success"])
 
     return fn
 

@@ -685,6 +685,20 @@ def test_weakest_cell_puts_the_rollouts_at_the_difficulty_where_a_family_fails(
         DaggerConfig(family_weights="weakest-cell", difficulties=(0.5, 0.5), eval_episodes=1)
 
 
+def test_dagger_validation_is_the_single_env_evaluation_batched():
+    """train_dagger's per-round validation (one batched env) parks exactly the episodes
+    experiments.evaluate's success_rate parks, at --difficulty and at another difficulty."""
+    from experiments.train_dagger import _validation_scorer
+    from tunnelpark_gym.learning.evaluation import success_rate
+
+    path = Path(L.__file__).parent.parent / "policies" / "dagger.zip"
+    score = _validation_scorer(0.5)
+    seeds = [2900000, 2900001, 2900002, 2900003]
+    for fam, at in (("parallel", None), ("perpendicular", 0.9)):
+        want = success_rate(str(path), fam, seeds, 0.5 if at is None else at)
+        assert score(path, fam, seeds, at) == want
+
+
 def test_dagger_cli_validates(tmp_path):
     from experiments import train_dagger
 
