@@ -566,12 +566,10 @@ def test_family_shares_follow_the_failures_and_add_up():
     assert sum(family_shares({"parallel": 1.0, "angled": 0.0, "lot": 0.0}, fams, 3).values()) == 3
 
 
-def test_dagger_warm_fits_the_init_model_and_shares_rollouts_by_failure(minari_dir, tmp_path):
-    """--init-fit trains the given model in round 0; --family-weights weakest gives the next
-    round's rollouts to the families the last validation failed; --rollout-difficulties are
-    taken in turn."""
-    from stable_baselines3 import PPO
-
+def _spied_dagger(minari_dir, tmp_path, evaluate_fn, **cfg):
+    """One DAgger round on the stub labeller from a small BC model, with ``cfg``'s settings;
+    returns the stats, the rollout tasks the collector was given, the output folder, the
+    BC model's path and the demonstrations."""
     from tunnelpark_gym.learning.bc import fit
     from tunnelpark_gym.learning.dagger import DaggerConfig, run_dagger
 
@@ -580,15 +578,11 @@ def test_dagger_warm_fits_the_init_model_and_shares_rollouts_by_failure(minari_d
     bc = L.BCConfig(epochs=1, batch_size=32, val_fraction=0.2, seed=3)
     model, norm, *_ = fit(demos, env.observation_space, L.PolicySpec((16,)), bc, False)
     path = L.export_ppo(model, norm, tmp_path / "bc", {})
-    cfg = DaggerConfig(
-        families=("parallel", "perpendicular"), rounds=1, episodes_per_round=3, beta0=0.0,
-        epochs=1, epochs_per_round=1, seed=5, bc=bc, policy=L.PolicySpec((16,)),
-        init_fit=True, family_weights="weakest", difficulties=(0.1, 0.9), eval_episodes=1,
+    config = DaggerConfig(
+        families=("parallel", "perpendicular"), rounds=1, beta0=0.0, epochs=1,
+        epochs_per_round=1, seed=5, bc=bc, policy=L.PolicySpec((16,)), **cfg,
     )  # fmt: skip
     seen = []
-
-    def fake_eval(model_path, family, seeds):  # round 0 fails perpendicular only
-        return 1.0 if family == "parallel" else 0.0
 
     class Spy(L.Collector):
         def run(self, tasks, *a, **k):
@@ -597,8 +591,26 @@ def test_dagger_warm_fits_the_init_model_and_shares_rollouts_by_failure(minari_d
 
     out = tmp_path / "d"
     with Spy(1, SHORT, stub_factory) as col:
-        stats = run_dagger(cfg, out, col, demos, evaluate_fn=fake_eval, progress=False,
+        stats = run_dagger(config, out, col, demos, evaluate_fn=evaluate_fn, progress=False,
                            init_model=L.load_for_training(path))  # fmt: skip
+    return stats, seen, out, path, demos
+
+
+def test_dagger_warm_fits_the_init_model_and_shares_rollouts_by_failure(minari_dir, tmp_path):
+    """--init-fit trains the given model in round 0; --family-weights weakest gives the next
+    round's rollouts to the families the last validation failed; --rollout-difficulties are
+    taken in turn."""
+    from stable_baselines3 import PPO
+
+    from tunnelpark_gym.learning.dagger import DaggerConfig
+
+    def fake_eval(model_path, family, seeds):  # round 0 fails perpendicular only
+        return 1.0 if family == "parallel" else 0.0
+
+    stats, seen, out, path, demos = _spied_dagger(
+        minari_dir, tmp_path, fake_eval, episodes_per_round=3, init_fit=True,
+        family_weights="weakest", difficulties=(0.1, 0.9), eval_episodes=1,
+    )  # fmt: skip
     meta0 = json.loads((out / "round_00.json").read_text())
     assert meta0["trained_this_round"] is True and meta0["history"]["train_loss"]
     # the standardisation was refitted to the data (the given model's was fitted on a subset)
@@ -630,35 +642,18 @@ def test_weakest_cell_puts_the_rollouts_at_the_difficulty_where_a_family_fails(
 ):
     """--family-weights weakest-cell: validation at every rollout difficulty, and the next
     round's rollouts shared by (family, difficulty) failure, each at its cell's difficulty."""
-    from tunnelpark_gym.learning.bc import fit
-    from tunnelpark_gym.learning.dagger import DaggerConfig, family_shares, run_dagger
+    from tunnelpark_gym.learning.dagger import DaggerConfig, family_shares
 
-    demos, _ = L.load_minari(minari_dir, success_only=False)
-    env = gym.make(ENV_ID)
-    bc = L.BCConfig(epochs=1, batch_size=32, val_fraction=0.2, seed=3)
-    model, norm, *_ = fit(demos, env.observation_space, L.PolicySpec((16,)), bc, False)
-    path = L.export_ppo(model, norm, tmp_path / "bc", {})
-    cfg = DaggerConfig(
-        families=("parallel", "perpendicular"), rounds=1, episodes_per_round=4, beta0=0.0,
-        epochs=1, epochs_per_round=1, seed=5, bc=bc, policy=L.PolicySpec((16,)),
-        family_weights="weakest-cell", difficulties=(0.1, 0.9), difficulty=0.1,
-        eval_episodes=1,
-    )  # fmt: skip
-    asked, seen = [], []
+    asked = []
 
     def fake_eval(model_path, family, seeds, at=None):  # parallel fails at 0.9 only
         asked.append((family, at))
         return 0.0 if (family, at) == ("parallel", 0.9) else 1.0
 
-    class Spy(L.Collector):
-        def run(self, tasks, *a, **k):
-            seen.extend(tasks)
-            return super().run(tasks, *a, **k)
-
-    out = tmp_path / "d"
-    with Spy(1, SHORT, stub_factory) as col:
-        stats = run_dagger(cfg, out, col, demos, evaluate_fn=fake_eval, progress=False,
-                           init_model=L.load_for_training(path))  # fmt: skip
+    stats, seen, out, _, _ = _spied_dagger(
+        minari_dir, tmp_path, fake_eval, episodes_per_round=4, family_weights="weakest-cell",
+        difficulties=(0.1, 0.9), difficulty=0.1, eval_episodes=1,
+    )  # fmt: skip
     # each round: the main validation at --difficulty, then the other difficulty's cells
     assert asked[:4] == [("parallel", None), ("perpendicular", None),
                          ("parallel", 0.9), ("perpendicular", 0.9)]  # fmt: skip
