@@ -19,6 +19,7 @@ module             job
 ``rl``           the RL baselines (SB3 PPO / SAC / SAC + HER; ``train_rl``'s work)
 ``ppo``          the lean PPO loop on the batched env, fine-tuning, batched validation
 ``curricula``    its progress shaping, difficulty curriculum and near-goal starts
+``geodesic``     the shaping's obstacle-aware axle distances (per-scene grid fields)
 ``tables``       the comparison report's tables and charts
 ``config``       CLI options and TOML run settings
 =================  =========================================================================
@@ -152,6 +153,7 @@ _WHERE: dict[str, str] = {
     "LABELLER_NAMES": "dagger",
     "run_dagger": "dagger",
     "plot_success": "dagger",
+    "cell_name": "dagger",
     # rl: the RL baselines
     "RLConfig": "rl",
     "FamilyMix": "rl",
@@ -162,6 +164,7 @@ _WHERE: dict[str, str] = {
     "Shaping": "curricula",
     "Curriculum": "curricula",
     "StartCurriculum": "curricula",
+    "AxleDistances": "geodesic",
     "evaluate_batched": "ppo",
     # tables: the comparison report's tables and charts
     "wilson_interval": "tables",

@@ -69,6 +69,7 @@ __all__ = [
     "LABELLER_NAMES",
     "FAMILY_WEIGHTS",
     "family_shares",
+    "cell_name",
     "run_dagger",
     "plot_success",
 ]
