@@ -16,6 +16,7 @@ module             job
 ``demos``        expert demonstrations written as Minari datasets
 ``labeller``     DAgger's labellers
 ``dagger``       DAgger
+``shares``       how a DAgger round shares its rollouts between families and difficulties
 ``rl``           the RL baselines (SB3 PPO / SAC / SAC + HER; ``train_rl``'s work)
 ``ppo``          the lean PPO loop on the batched env, fine-tuning, batched validation
 ``curricula``    its progress shaping, difficulty curriculum and near-goal starts
@@ -153,7 +154,7 @@ _WHERE: dict[str, str] = {
     "LABELLER_NAMES": "dagger",
     "run_dagger": "dagger",
     "plot_success": "dagger",
-    "cell_name": "dagger",
+    "cell_name": "shares",
     # rl: the RL baselines
     "RLConfig": "rl",
     "FamilyMix": "rl",

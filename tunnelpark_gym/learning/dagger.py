@@ -19,8 +19,9 @@ Episodes whose expert's first plan failed teach nothing and are counted.
 
 The learner's success in its own rollouts (``beta = 0``) is the success rate of the previous
 round's policy on fresh scenarios; ``--eval-episodes`` adds an evaluation of every round's
-policy on a fixed set of validation scenarios (never used for data) through
-:func:`tunnelpark_gym.learning.evaluation.success_rate`.
+policy on a fixed set of validation scenarios (never used for data) through the given
+``evaluate_fn`` (``train_dagger``'s runs them in one batched env). How a round shares its
+rollouts between families and difficulties is :mod:`tunnelpark_gym.learning.shares`.
 
 Writes to DIR: ``round_XX.zip`` (each round's policy, a vanilla SB3 PPO), ``final.zip`` (the
 last round's), ``data.npz`` (the aggregated labelled states), ``rounds.csv`` and
@@ -60,6 +61,7 @@ from .model import (
     unfold_normalizer,
 )
 from .rollout import Collector, EpisodeRecord, RolloutSettings, records_to_demos
+from .shares import FAMILY_WEIGHTS, cell_name, family_shares, round_plan
 from .workers import Interrupted
 
 __all__ = [
@@ -76,39 +78,6 @@ __all__ = [
 
 #: the labellers DAgger can use (:data:`tunnelpark_gym.learning.labeller.LABELLERS`)
 LABELLER_NAMES = ("expert", "follow", "replan", "restart")
-
-#: how a round shares its rollouts between the families (:attr:`DaggerConfig.family_weights`)
-FAMILY_WEIGHTS = ("equal", "weakest", "weakest-cell")
-
-
-def cell_name(family: str, difficulty: float) -> str:
-    """The name of a (family, difficulty) cell: ``"parallel@0.9"``."""
-    return f"{family}@{difficulty:g}"
-
-
-def family_shares(failure: dict[str, float], families, total: int, floor: float = 0.25) -> dict:
-    """Episodes per family for one round of ``total`` rollouts, in proportion to each family's
-    ``failure`` rate (1 - success), each family's weight at least ``floor`` times the mean
-    (so a family that looks solved is still watched); a family without a figure (NaN or
-    missing) weighs as the mean. The counts add up to ``total``, each at least 1 where
-    ``total >= len(families)``."""
-    fams = list(families)
-    rates = [failure.get(f, math.nan) for f in fams]
-    known = [r for r in rates if math.isfinite(r)]
-    mean = float(np.mean(known)) if known and np.mean(known) > 0 else 1.0
-    w = np.array([r if math.isfinite(r) else mean for r in rates], dtype=float)
-    w = np.maximum(w, floor * max(mean, 1e-9))
-    raw = total * w / w.sum()
-    n = np.floor(raw).astype(int)
-    if total >= len(fams):
-        n = np.maximum(n, 1)
-    while n.sum() > total:  # the floor of 1 can overshoot: take from the largest
-        n[int(np.argmax(n))] -= 1
-    for i in np.argsort(-(raw - np.floor(raw))):  # largest remainders first
-        if n.sum() >= total:
-            break
-        n[i] += 1
-    return {f: int(k) for f, k in zip(fams, n, strict=True)}
 
 
 class DaggerInterrupted(Interrupted):
@@ -418,7 +387,7 @@ def _run(config, out, collector, init_data, evaluate_fn, progress, command, init
         beta = config.beta(r)
         st = RoundStats(r, beta)
         t1 = time.perf_counter()
-        plan = _round_plan(config, stats)
+        plan = round_plan(config, stats)
         st.episodes_per_family = {f: len(ds) for f, ds in plan.items()}
         if config.family_weights == "weakest-cell":
             st.episodes_per_cell = {
@@ -466,41 +435,6 @@ def _run(config, out, collector, init_data, evaluate_fn, progress, command, init
     (out / "final.json").write_text(json.dumps(final_meta, indent=2) + "\n")
     plot_success(stats, config, out / "success_per_round.png")
     return stats
-
-
-def _round_plan(config: DaggerConfig, stats: Sequence[RoundStats]) -> dict[str, list[float]]:
-    """The difficulty of each rollout of the next round, per family: the families' shares
-    (:func:`_round_shares`) with the difficulties in turn, or with ``"weakest-cell"`` the
-    cells' shares by the last validation of each cell (equal before any)."""
-    if config.family_weights != "weakest-cell":
-        shares = _round_shares(config, stats)
-        return {f: [config.rollout_difficulty(j) for j in range(n)] for f, n in shares.items()}
-    fams, diffs = config.families, config.cell_difficulties
-    cells = [(f, d) for f in fams for d in diffs]
-    last = stats[-1].eval_cells if stats else {}
-    failure = {cell_name(f, d): 1.0 - last[cell_name(f, d)] for f, d in cells
-               if cell_name(f, d) in last}  # fmt: skip
-    shares = family_shares(failure, [cell_name(f, d) for f, d in cells],
-                           config.episodes_per_round * len(fams))  # fmt: skip
-    plan: dict[str, list[float]] = {f: [] for f in fams}
-    for f, d in cells:
-        plan[f] += [d] * shares[cell_name(f, d)]
-    for f in fams:  # data_seeds' stage size: at most 1000 rollouts of a family per round
-        plan[f] = plan[f][:1000]
-    return plan
-
-
-def _round_shares(config: DaggerConfig, stats: Sequence[RoundStats]) -> dict[str, int]:
-    """Rollouts per family of the next round: equal, or by the last failure rates measured
-    (the last round's validation where it was evaluated, else its rollouts' success)."""
-    fams = config.families
-    if config.family_weights == "equal" or not stats:
-        return {f: config.episodes_per_round for f in fams}
-    last = stats[-1]
-    success = last.eval_success or last.rollout_success
-    failure = {f: 1.0 - success[f] for f in fams if f in success}
-    shares = family_shares(failure, fams, config.episodes_per_round * len(fams))
-    return {f: min(n, 1000) for f, n in shares.items()}  # data_seeds' stage size
 
 
 def _fit_normalizer(data: Demonstrations, mirror: bool) -> ObsNormalizer:
