@@ -25,7 +25,7 @@ import csv
 import json
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -56,6 +56,14 @@ VEC_KINDS = ("native", "dummy", "subproc")
 #: PPO's training loops (RLConfig.trainer): this package's lean loop or SB3's ``learn``
 TRAINERS = ("lean", "sb3")
 ENV_GOAL = "tunnelpark_gym:TunnelParkGoal-v0"
+
+
+#: RLConfig fields only the lean PPO loop reads (another trainer refuses them when set)
+_LEAN_ONLY = (
+    "shaping", "shaping_lateral", "shaping_lateral_lead", "shaping_heading", "shaping_position",
+    "shaping_reeds_shepp", "shaping_geodesic", "difficulty_start", "start_share",
+    "start_shrink_below", "start_per_kind", "anchor", "value_warmup", "stall_cut",
+)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -139,8 +147,12 @@ class RLConfig:
         check_int(own, "value_warmup", self.value_warmup, lo=0)
         check_int(own, "stall_cut", self.stall_cut, lo=0)
         check_number(own, "stall_radius", self.stall_radius, 0.0, 100.0, lo_open=True)
-        if self.stall_cut and not self.lean:
-            raise ValueError("--stall-cut needs the lean loop (--algo ppo --vec native)")
+        if not self.lean:  # options only the lean loop reads: never ignored silently
+            defaults = {f.name: f.default for f in fields(self)}
+            for name in _LEAN_ONLY:
+                if getattr(self, name) != defaults[name]:
+                    flag = "--" + name.replace("_", "-")
+                    raise ValueError(f"{flag} needs the lean loop (--algo ppo --vec native)")
         for name in ("ent_coef", "shaping", "shaping_lateral", "shaping_heading",
                      "shaping_position", "shaping_reeds_shepp", "shaping_geodesic",
                      "anchor"):  # fmt: skip
