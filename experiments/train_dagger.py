@@ -265,10 +265,15 @@ def _validation_scorer(difficulty: float):
     from tunnelpark_gym.learning.model import load_ppo
     from tunnelpark_gym.learning.ppo import evaluate_batched
 
+    loaded: dict = {}  # the round's policy, read once for all its families
+
     def fn(model_path: Path, family: str, seeds: list[int], at: float | None = None) -> float:
         d = difficulty if at is None else at
-        policy = load_ppo(model_path).policy
-        return float(evaluate_batched(policy, [family], d, list(seeds))[family]["success"])
+        key = str(model_path)
+        if key not in loaded:
+            loaded.clear()
+            loaded[key] = load_ppo(model_path).policy
+        return float(evaluate_batched(loaded[key], [family], d, list(seeds))[family]["success"])
 
     return fn
 
