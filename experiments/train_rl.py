@@ -138,6 +138,15 @@ def build_parser() -> argparse.ArgumentParser:
              "--stall-radius of one point for K steps (0: never)",
     )  # fmt: skip
     lean.add_argument("--stall-radius", type=float, default=0.3, metavar="M", help="m")
+    lean.add_argument(
+        "--scene-replay", type=float, default=0.0, metavar="P",
+        help="chance that a new training episode replays a scene that failed before "
+             "(prioritised level replay; 0: never)",
+    )  # fmt: skip
+    lean.add_argument(
+        "--scene-replay-tries", type=int, default=4, metavar="K",
+        help="replays of one failed scene before it is dropped",
+    )  # fmt: skip
     lean.add_argument("--net-arch", type=int, nargs="+", default=[256, 256])
     lean.add_argument("--activation", choices=("tanh", "relu"), default="tanh")
     lean.add_argument("--log-std-init", type=float, default=-0.5)

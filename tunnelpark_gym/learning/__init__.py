@@ -21,6 +21,7 @@ module             job
 ``ppo``          the lean PPO loop on the batched env, fine-tuning, batched validation
 ``curricula``    its progress shaping, difficulty curriculum and near-goal starts
 ``geodesic``     the shaping's obstacle-aware axle distances (per-scene grid fields)
+``replay``       its replay of failed training scenes (prioritised level replay)
 ``tables``       the comparison report's tables and charts
 ``config``       CLI options and TOML run settings
 =================  =========================================================================
@@ -166,6 +167,7 @@ _WHERE: dict[str, str] = {
     "Curriculum": "curricula",
     "StartCurriculum": "curricula",
     "AxleDistances": "geodesic",
+    "SceneReplay": "replay",
     "evaluate_batched": "ppo",
     # tables: the comparison report's tables and charts
     "wilson_interval": "tables",

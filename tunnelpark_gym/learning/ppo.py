@@ -24,6 +24,8 @@ keeps the same pieces, in tensors:
   policy moves;
 * :mod:`~tunnelpark_gym.learning.curricula`: the difficulty curriculum and the reverse
   curriculum of starts near the goal (one radius per family, or per kind of scene);
+* :mod:`~tunnelpark_gym.learning.replay`: a share of the new episodes replay training scenes
+  that failed (prioritised level replay);
 * validation every ``eval_every`` updates on fixed validation seeds (never test seeds),
   all episodes at once in one batched env (:func:`evaluate_batched`).
 
@@ -51,12 +53,14 @@ from tunnelpark_gym import MAX_EPISODE_STEPS
 
 from .curricula import Curriculum, Shaping, StartCurriculum, _NearStarts
 from .data import train_env_seed
+from .replay import SceneReplay, _SceneReplay
 
 __all__ = [
     "LeanPPOConfig",
     "Shaping",
     "Curriculum",
     "StartCurriculum",
+    "SceneReplay",
     "evaluate_batched",
     "train_lean_ppo",
 ]
@@ -97,6 +101,7 @@ class LeanPPOConfig:
     shaping: Shaping = field(default_factory=Shaping)
     curriculum: Curriculum = field(default_factory=Curriculum)
     starts: StartCurriculum = field(default_factory=StartCurriculum)
+    replay: SceneReplay = field(default_factory=SceneReplay)
 
     def __post_init__(self) -> None:
         for name, lo in (("total_steps", 1), ("n_envs", 1), ("n_steps", 1), ("epochs", 1),
@@ -256,7 +261,8 @@ def train_lean_ppo(
     train_d = difficulty if cur.start is None else min(cur.start, difficulty)
     limit = MAX_EPISODE_STEPS if max_episode_steps is None else max_episode_steps
     env = TunnelParkVectorEnv(n, family=fams, difficulty=train_d, max_episode_steps=limit)
-    obs, info = env.reset(seed=train_env_seed(seed))  # data seeds, never evaluation seeds
+    seeds0 = [train_env_seed(seed) + i for i in range(n)]  # data seeds, never evaluation seeds
+    obs, info = env.reset(seed=seeds0)
     shp = cfg.shaping
 
     wheelbase = env.vehicle.wheelbase
@@ -281,6 +287,7 @@ def train_lean_ppo(
     scaler = _RunningStd(n, cfg.gamma) if cfg.normalize_reward else None
     uniq = list(dict.fromkeys(families))
     near = _NearStarts(cfg.starts, n, seed, groups=[uniq.index(f) for f in fams], labels=uniq)
+    replay = _SceneReplay(cfg.replay, env, seeds0, seed) if cfg.replay.share > 0 else None
     anchor_xy = env.state[:, :2].copy()  # stall cut: where each car was last seen moving
     still = np.zeros(n, dtype=np.int64)
     cuts = 0
@@ -289,11 +296,24 @@ def train_lean_ppo(
         """Cars ``mask`` finished their episodes (``succ``) and began new ones (``new_info``):
         the episode statistics, the start curriculum, the new episodes' potentials."""
         nonlocal ahead, phi
-        for i in np.flatnonzero(mask & ~near.near):
+        own = mask & ~near.near  # episodes on the scenes' own starts
+        for i in np.flatnonzero(own & ~replay.replaying if replay else own):
             ep_success.append(float(succ[i]))
             ep_returns.append(float(ep_return[i]))
         ep_return[mask] = 0.0
         near.finished(mask, succ)
+        replayed = np.zeros(n, dtype=bool)
+        if replay is not None:  # failed scenes in, a share of the new episodes on them
+            replay.finished(mask, succ, own)
+            replay.began(env, mask)
+            r_obs, r_info, replayed = replay.restart(env, mask)
+            if r_obs is not None:
+                obs_now = obs_now.copy()
+                obs_now[replayed] = r_obs[replayed]
+                new_info = dict(new_info)
+                for key in ("distance", "heading_error", "speed", "state"):
+                    new_info[key] = np.array(new_info[key], copy=True)
+                    new_info[key][replayed] = r_info[key][replayed]
         if shp.lateral_lead:  # the reset cars' new scenes
             ahead = shp.lateral_ahead(env.scenario_names, wheelbase)
         m = np.flatnonzero(mask)  # only those cars' potentials: the path term is not cheap
@@ -303,7 +323,7 @@ def train_lean_ppo(
         phi[m] = potential(new_info["distance"][m], new_info["heading_error"][m],
                            new_info["speed"][m], new_info["state"][m], env.goals_pose[m],
                            ahead[m], m)  # fmt: skip
-        new_obs, moved, d0, h0 = near.restart(env, mask, share)
+        new_obs, moved, d0, h0 = near.restart(env, mask & ~replayed, share)
         if new_obs is None:
             return obs_now
         phi[moved] = potential(d0, h0, np.zeros(moved.size), env.state[moved],
@@ -424,6 +444,9 @@ def train_lean_ppo(
             stats["start_radius"] = near.radius if share > 0 else 0.0
             stats["near_share"] = share
             stats["stall_cuts"] = cuts
+            if replay is not None:
+                stats["replay_buffer"] = len(replay.buffer)
+                stats["replay_success"] = replay.success_rate
             if share > 0:
                 stats["near_success"] = near.last_rate
             if ep_success:
@@ -501,6 +524,7 @@ def train_lean_ppo(
         "eval": rows,
         "reward_scale": scaler.std if scaler is not None else 1.0,
         "stall_cuts": cuts,
+        "replays": replay.replays if replay is not None else 0,
         "best_success_rate": best,
         "final_success_rate": rows[-1]["success_rate"] if rows else math.nan,
         **(extra or {}),

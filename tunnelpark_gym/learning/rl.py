@@ -63,6 +63,7 @@ _LEAN_ONLY = (
     "shaping", "shaping_lateral", "shaping_lateral_lead", "shaping_heading", "shaping_position",
     "shaping_reeds_shepp", "shaping_geodesic", "difficulty_start", "start_share",
     "start_shrink_below", "start_per_kind", "anchor", "value_warmup", "stall_cut",
+    "scene_replay", "scene_replay_tries",
 )  # fmt: skip
 
 
@@ -124,6 +125,8 @@ class RLConfig:
     goal_zoom: float = 0.5
     stall_cut: int = 0
     stall_radius: float = 0.3
+    scene_replay: float = 0.0
+    scene_replay_tries: int = 4
 
     @property
     def lean(self) -> bool:
@@ -147,6 +150,8 @@ class RLConfig:
         check_int(own, "value_warmup", self.value_warmup, lo=0)
         check_int(own, "stall_cut", self.stall_cut, lo=0)
         check_number(own, "stall_radius", self.stall_radius, 0.0, 100.0, lo_open=True)
+        check_number(own, "scene_replay", self.scene_replay, 0.0, 1.0)
+        check_int(own, "scene_replay_tries", self.scene_replay_tries, lo=1)
         if not self.lean:  # options only the lean loop reads: never ignored silently
             defaults = {f.name: f.default for f in fields(self)}
             for name in _LEAN_ONLY:
@@ -435,6 +440,7 @@ def _train_lean(args: RLConfig, command: str, out: Path) -> dict[str, Any]:
     """PPO with :func:`tunnelpark_gym.learning.ppo.train_lean_ppo` (``--trainer lean``)."""
     from .model import PolicySpec, make_ppo
     from .ppo import Curriculum, LeanPPOConfig, Shaping, StartCurriculum, train_lean_ppo
+    from .replay import SceneReplay
 
     probe = gym.make(ENV_FLAT)
     if args.init:
@@ -483,6 +489,7 @@ def _train_lean(args: RLConfig, command: str, out: Path) -> dict[str, Any]:
             mode=args.start_mode,
             per_kind=args.start_per_kind,
         ),
+        replay=SceneReplay(share=args.scene_replay, tries=args.scene_replay_tries),
     )
     seeds = data_seeds(args.seed, 980, args.eval_episodes)
     extra = {"init": args.init, "n_envs": args.n_envs, "her": False}
