@@ -260,10 +260,10 @@ def _stopped(stop: DaggerInterrupted) -> str:
 
 def _validation_scorer(difficulty: float):
     """Each round's validation: the success rate on the given seeds, all episodes at once in
-    one batched env (:func:`tunnelpark_gym.learning.ppo.evaluate_batched`: the same episodes as
-    ``experiments.evaluate``, tested; minutes faster than one env per episode)."""
+    one batched env (:func:`tunnelpark_gym.learning.evaluation.evaluate_batched`: the same
+    episodes as ``experiments.evaluate``, tested; minutes faster than one env per episode)."""
+    from tunnelpark_gym.learning.evaluation import evaluate_batched
     from tunnelpark_gym.learning.model import load_ppo
-    from tunnelpark_gym.learning.ppo import evaluate_batched
 
     loaded: dict = {}  # the round's policy, read once for all its families
 

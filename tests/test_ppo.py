@@ -483,7 +483,7 @@ def test_training_scenes_never_come_from_evaluation_seeds(tmp_path, monkeypatch)
     monkeypatch.setattr(TunnelParkVectorEnv, "reset", reset)
     train_lean_ppo(_model(), _cfg(total_steps=64), ("parallel",), 0.5, tmp_path, seed=2,
                    val_seeds=[5], progress=False)  # fmt: skip
-    assert seen == [train_env_seed(2)]
     first = train_env_seed(2)
+    assert seen == [[first + i for i in range(4)]]  # car i: seed first + i
     cars = set(range(first, first + 480_000))
     assert first >= DATA_SEED_BASE and not cars & set(data_seeds(2, 980, 1000))

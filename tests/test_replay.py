@@ -107,3 +107,17 @@ def test_the_lean_loop_replays_failed_scenes(tmp_path):
     assert s["replays"] > 0
     run = json.loads((tmp_path / "run.json").read_text())
     assert run["config"]["replay"]["share"] == 0.5 and run["replays"] == s["replays"]
+
+
+def test_a_scene_is_replayed_at_the_difficulty_it_was_drawn_at():
+    env = TunnelParkVectorEnv(1, family="perpendicular", difficulty=0.1, max_episode_steps=2)
+    env.reset(seed=[41])
+    first = _scene(env, 0)
+    rep = _SceneReplay(SceneReplay(share=1.0), env, [41], seed=0)
+    done = np.ones(1, dtype=bool)
+    rep.finished(done, np.zeros(1, dtype=bool), done)
+    env.difficulty = 0.9  # a curriculum step
+    env.reset(options={"reset_mask": done})
+    rep.began(env, done)
+    _, _, replayed = rep.restart(env, done)
+    assert replayed[0] and _scene(env, 0) == first and env.difficulty == 0.9

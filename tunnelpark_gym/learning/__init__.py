@@ -168,7 +168,7 @@ _WHERE: dict[str, str] = {
     "StartCurriculum": "curricula",
     "AxleDistances": "geodesic",
     "SceneReplay": "replay",
-    "evaluate_batched": "ppo",
+    "evaluate_batched": "evaluation",
     # tables: the comparison report's tables and charts
     "wilson_interval": "tables",
     "success_table": "tables",

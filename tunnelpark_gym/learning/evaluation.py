@@ -5,7 +5,9 @@ and means of each (policy, family), the evaluation table and the output files.
 local processes or Ray) through the one episode runner
 (:func:`tunnelpark_gym.learning.rollout.run_episode`); :func:`summarise` turns the episodes of
 one (policy, family) into a row; :func:`markdown_table` and :func:`write_outputs` write them
-(the pictures: :mod:`tunnelpark_gym.learning.plots`).
+(the pictures: :mod:`tunnelpark_gym.learning.plots`). :func:`evaluate_batched` runs one
+policy's deterministic episodes all at once in the batched env, for validation inside training
+loops (the lean PPO loop, DAgger's rounds): the same episodes, without the task runner.
 
 Case files (TPCAP format, :func:`planners.cases.load_case`) are evaluated like a family: a
 :class:`CaseSet` (:func:`case_sets` makes them from folders, files or shipped set names) is a
@@ -31,6 +33,7 @@ import numpy as np
 from planners.cases import SHIPPED_SETS, benchmark_dir, list_cases
 from planners.datatypes import Scenario
 
+from .. import MAX_EPISODE_STEPS
 from ..scenarios import FAMILIES, PUBLIC_FAMILIES, load_scenario, public_cases
 from .policy import Policy, load_policy
 from .rollout import OUTCOMES, EpisodeResult, failed_episode, run_episode
@@ -43,6 +46,7 @@ __all__ = [
     "CaseSet",
     "case_sets",
     "evaluate",
+    "evaluate_batched",
     "summarise",
     "summary_rows",
     "success_rate",
@@ -532,3 +536,51 @@ def prepare_out(out: Path | None, overwrite: bool) -> None:
             raise ValueError(f"output folder {str(out)!r} exists; pass --overwrite to replace it")
         shutil.rmtree(out)
     out.mkdir(parents=True)
+
+
+def evaluate_batched(
+    policy, families, difficulty: float, seeds, max_steps: int = MAX_EPISODE_STEPS
+) -> dict:
+    """Deterministic episodes of ``policy`` (an SB3 policy) on the given seeds, one batched env
+    car per (family, seed): episode ``j`` of family ``f`` resets with ``seeds[j]``, exactly as
+    ``experiments.evaluate`` does with one env each. Returns success / collision / time-out
+    rates per family and overall."""
+    import torch
+
+    from tunnelpark_gym.vector import TunnelParkVectorEnv
+
+    fams = [f for f in families for _ in seeds]
+    all_seeds = [int(s) for _ in families for s in seeds]
+    env = TunnelParkVectorEnv(len(fams), family=fams, difficulty=difficulty,
+                              max_episode_steps=max_steps)  # fmt: skip
+    obs, _ = env.reset(seed=all_seeds)
+    n = len(fams)
+    outcome = np.zeros(n, dtype=np.int64)  # 0 running, 1 parked, 2 collision, 3 time-out
+    returns = np.zeros(n)
+    while (outcome == 0).any():
+        with torch.no_grad():
+            act, _ = policy.predict(obs, deterministic=True)
+        obs, rew, term, trunc, info = env.step(act)
+        returns += np.where(outcome == 0, rew, 0.0)
+        done = (term | trunc) & (outcome == 0)
+        if done.any():
+            fin = info["final_info"]
+            ok = np.asarray(fin["is_success"], dtype=bool)
+            col = np.asarray(fin["collision"], dtype=bool)
+            outcome[done & ok] = 1
+            outcome[done & ~ok & col] = 2
+            outcome[done & ~ok & ~col] = 3
+    env.close()
+    res: dict[str, Any] = {}
+    fam_arr = np.array(fams)
+    for f in [*families, "all"]:
+        m = np.ones(n, bool) if f == "all" else fam_arr == f
+        k = int(m.sum())
+        res[f] = {
+            "episodes": k,
+            "success": float((outcome[m] == 1).mean()),
+            "collision": float((outcome[m] == 2).mean()),
+            "timeout": float((outcome[m] == 3).mean()),
+            "mean_reward": float(returns[m].mean()),
+        }
+    return res

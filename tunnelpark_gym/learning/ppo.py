@@ -27,7 +27,8 @@ keeps the same pieces, in tensors:
 * :mod:`~tunnelpark_gym.learning.replay`: a share of the new episodes replay training scenes
   that failed (prioritised level replay);
 * validation every ``eval_every`` updates on fixed validation seeds (never test seeds),
-  all episodes at once in one batched env (:func:`evaluate_batched`).
+  all episodes at once in one batched env
+  (:func:`~tunnelpark_gym.learning.evaluation.evaluate_batched`).
 
 :func:`train_lean_ppo` runs it and writes ``model.zip`` (last), ``best.zip`` (best validation
 success at the target difficulty), ``eval.csv``, ``success_vs_steps.png``, TensorBoard logs
@@ -53,6 +54,7 @@ from tunnelpark_gym import MAX_EPISODE_STEPS
 
 from .curricula import Curriculum, Shaping, StartCurriculum, _NearStarts
 from .data import train_env_seed
+from .evaluation import evaluate_batched
 from .replay import SceneReplay, _SceneReplay
 
 __all__ = [
@@ -160,54 +162,6 @@ def _final_rows(info: dict, key: str, done: np.ndarray, current: np.ndarray) -> 
     return out
 
 
-def evaluate_batched(
-    policy, families, difficulty: float, seeds, max_steps: int = MAX_EPISODE_STEPS
-) -> dict:
-    """Deterministic episodes of ``policy`` (an SB3 policy) on the given seeds, one batched env
-    car per (family, seed): episode ``j`` of family ``f`` resets with ``seeds[j]``, exactly as
-    ``experiments.evaluate`` does with one env each. Returns success / collision / time-out
-    rates per family and overall."""
-    import torch
-
-    from tunnelpark_gym.vector import TunnelParkVectorEnv
-
-    fams = [f for f in families for _ in seeds]
-    all_seeds = [int(s) for _ in families for s in seeds]
-    env = TunnelParkVectorEnv(len(fams), family=fams, difficulty=difficulty,
-                              max_episode_steps=max_steps)  # fmt: skip
-    obs, _ = env.reset(seed=all_seeds)
-    n = len(fams)
-    outcome = np.zeros(n, dtype=np.int64)  # 0 running, 1 parked, 2 collision, 3 time-out
-    returns = np.zeros(n)
-    while (outcome == 0).any():
-        with torch.no_grad():
-            act, _ = policy.predict(obs, deterministic=True)
-        obs, rew, term, trunc, info = env.step(act)
-        returns += np.where(outcome == 0, rew, 0.0)
-        done = (term | trunc) & (outcome == 0)
-        if done.any():
-            fin = info["final_info"]
-            ok = np.asarray(fin["is_success"], dtype=bool)
-            col = np.asarray(fin["collision"], dtype=bool)
-            outcome[done & ok] = 1
-            outcome[done & ~ok & col] = 2
-            outcome[done & ~ok & ~col] = 3
-    env.close()
-    res: dict[str, Any] = {}
-    fam_arr = np.array(fams)
-    for f in [*families, "all"]:
-        m = np.ones(n, bool) if f == "all" else fam_arr == f
-        k = int(m.sum())
-        res[f] = {
-            "episodes": k,
-            "success": float((outcome[m] == 1).mean()),
-            "collision": float((outcome[m] == 2).mean()),
-            "timeout": float((outcome[m] == 3).mean()),
-            "mean_reward": float(returns[m].mean()),
-        }
-    return res
-
-
 def _gaussian_kl(mu_p, logstd_p, mu_q, logstd_q):
     """KL(p || q) of diagonal Gaussians, summed over the action dimensions."""
     var_p = (2 * logstd_p).exp()
@@ -302,7 +256,6 @@ def train_lean_ppo(
             ep_returns.append(float(ep_return[i]))
         ep_return[mask] = 0.0
         near.finished(mask, succ)
-        replayed = np.zeros(n, dtype=bool)
         if replay is not None:  # failed scenes in, a share of the new episodes on them
             replay.finished(mask, succ, own)
             replay.began(env, mask)
@@ -323,7 +276,7 @@ def train_lean_ppo(
         phi[m] = potential(new_info["distance"][m], new_info["heading_error"][m],
                            new_info["speed"][m], new_info["state"][m], env.goals_pose[m],
                            ahead[m], m)  # fmt: skip
-        new_obs, moved, d0, h0 = near.restart(env, mask & ~replayed, share)
+        new_obs, moved, d0, h0 = near.restart(env, mask, share)
         if new_obs is None:
             return obs_now
         phi[moved] = potential(d0, h0, np.zeros(moved.size), env.state[moved],

@@ -6,8 +6,10 @@ A batched env draws each car's next scene from that car's own generator
 generator state it was drawn from. :class:`_SceneReplay` keeps each car's current scene as that
 state; a fresh episode that fails puts its scene into a buffer, and a share of the cars that
 begin a new episode draw a scene from the buffer instead of a fresh one (the car's generator
-is set to the scene's state for the draw and put back after it, so its own sequence of fresh
-scenes goes on unchanged). A replayed scene that parks leaves the buffer; one that fails
+is set to the scene's state for the draw, at the difficulty the scene was drawn at, and put
+back after it, so its own sequence of fresh scenes goes on unchanged). A replayed scene may
+start near its goal, as any episode may (the start curriculum of
+:mod:`~tunnelpark_gym.learning.curricula`). A replayed scene that parks leaves the buffer; one that fails
 goes back in until it has been tried ``tries`` times. A policy that parks most scenes sees its
 failures a share of the time rather than a few per cent of it. The env's reward,
 ``is_success`` and scenes are unchanged: only which of them a car meets, and how often.
@@ -57,6 +59,7 @@ class _SceneReplay:
         self.next = [g.bit_generator.state for g in env.np_random_list]
         self.replaying = np.zeros(n, dtype=bool)
         self.tried = np.zeros(n, dtype=np.int64)  # replays of each car's current scene so far
+        self.level = np.full(n, float(env.difficulty))  # the difficulty each scene was drawn at
         self.buffer: collections.deque = collections.deque(maxlen=spec.capacity)
         self.replays = 0
         self.replay_successes = 0
@@ -70,17 +73,18 @@ class _SceneReplay:
                 self.replays += 1
                 self.replay_successes += int(success[i])
                 if not success[i] and self.tried[i] < self.spec.tries:
-                    self.buffer.append((self.scene[i], int(self.tried[i])))
+                    self.buffer.append((self.scene[i], self.level[i], int(self.tried[i])))
             elif fresh[i] and not success[i]:
-                self.buffer.append((self.scene[i], 0))
+                self.buffer.append((self.scene[i], self.level[i], 0))
 
     def began(self, env, mask: np.ndarray) -> None:
         """Cars ``mask`` began fresh episodes (an autoreset or a masked reset): their scenes'
-        states."""
+        states, and the difficulty they were drawn at."""
         gens = env.np_random_list
         for i in np.flatnonzero(mask):
             self.scene[i] = self.next[i]
             self.next[i] = gens[i].bit_generator.state
+        self.level[mask] = env.difficulty
         self.replaying[mask] = False
         self.tried[mask] = 0
 
@@ -104,11 +108,19 @@ class _SceneReplay:
             self.buffer.rotate(j)
             gens[i].bit_generator.state = picks[-1][0]
         chosen[cand] = True
-        obs, info = env.reset(options={"reset_mask": chosen})  # draws from the set states
-        for i, (state, tried) in zip(cand, picks, strict=True):
+        levels = np.array([p[1] for p in picks])
+        now = env.difficulty
+        try:  # each scene drawn again at its own difficulty, as an autoreset draws
+            for level in np.unique(levels):
+                part = np.zeros(mask.shape, dtype=bool)
+                part[cand[levels == level]] = True
+                env.difficulty = float(level)
+                obs, info = env.reset(options={"reset_mask": part})
+        finally:
+            env.difficulty = now
+        for i, (state, level, tried) in zip(cand, picks, strict=True):
             gens[i].bit_generator.state = self.next[i]  # the car's own sequence goes on
-            self.scene[i] = state
-            self.tried[i] = tried + 1
+            self.scene[i], self.level[i], self.tried[i] = state, level, tried + 1
         self.replaying[cand] = True
         return obs, info, chosen
 
