@@ -129,6 +129,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="weight of KL(initial policy || policy): keeps a fine-tuned --init policy close",
     )  # fmt: skip
     lean.add_argument(
+        "--bc-data", nargs="+", default=[], metavar="DATASET",
+        help="demonstrations (Minari folders or .npz) for a behaviour cloning term",
+    )  # fmt: skip
+    lean.add_argument(
+        "--bc-coef", type=float, default=0.0,
+        help="weight of the BC term: the expert actions' negative log-likelihood on --bc-data",
+    )  # fmt: skip
+    lean.add_argument(
         "--value-warmup", type=int, default=0,
         help="first updates fit the value net only (on the initial policy's own returns)",
     )  # fmt: skip

@@ -825,12 +825,16 @@ def test_train_rl_rejects_bad_combinations(tmp_path):
         train_rl.main(
             ["--algo", "sac", "--init", "x.zip", "--timesteps", "10", "--out", str(tmp_path / "b")]
         )
+    with pytest.raises(SystemExit, match="--bc-coef and --bc-data go together"):
+        train_rl.main(["--algo", "ppo", "--bc-coef", "1", "--timesteps", "10",
+                       "--out", str(tmp_path / "e")])  # fmt: skip
     with pytest.raises(SystemExit, match="--stall-cut needs the lean loop"):
         train_rl.main(["--algo", "sac", "--stall-cut", "50", "--timesteps", "10",
                        "--out", str(tmp_path / "c")])  # fmt: skip
     for flags in (["--shaping-geodesic", "1"], ["--start-share", "0.5"],
                   ["--shaping-heading", "2"], ["--shaping-lateral-lead"],
-                  ["--scene-replay", "0.3"], ["--scene-replay-tries", "2"]):  # fmt: skip
+                  ["--scene-replay", "0.3"], ["--scene-replay-tries", "2"],
+                  ["--bc-data", "x", "--bc-coef", "1"]):  # fmt: skip
         with pytest.raises(SystemExit, match=f"{flags[0]} needs the lean loop"):
             train_rl.main(["--algo", "ppo", "--trainer", "sb3", *flags, "--timesteps", "10",
                            "--out", str(tmp_path / "d")])  # fmt: skip

@@ -344,6 +344,31 @@ def test_anchor_keeps_the_policy_near_its_start(tmp_path):
     assert drift[100.0] < drift[0.0]
 
 
+def test_bc_term_pulls_the_policy_to_the_experts_actions(tmp_path):
+    """On demonstration states labelled (0.5, -0.5), the policy's mean action ends nearer the
+    label with the BC term than without it; no demonstrations with a BC weight is refused."""
+    from tunnelpark_gym.learning.data import Demonstrations
+
+    env = gym.make(ENV_ID)
+    obs = np.stack([env.reset(seed=s)[0] for s in range(64)])
+    label = np.tile(np.array([[0.5, -0.5]], dtype=np.float32), (64, 1))
+    demos = Demonstrations(obs, label, np.arange(64))
+    err = {}
+    for coef in (0.0, 2.0):
+        model = _model(seed=3)
+        out = tmp_path / f"b{coef}"
+        out.mkdir()
+        train_lean_ppo(model, _cfg(bc_coef=coef, lr=3e-3, epochs=4), ("parallel",), 0.5, out,
+                       seed=0, val_seeds=[1], progress=False, demos=demos)  # fmt: skip
+        with torch.no_grad():
+            mean = model.policy.get_distribution(torch.as_tensor(obs)).distribution.mean
+        err[coef] = float(((mean - torch.as_tensor(label)) ** 2).sum(1).mean())
+    assert err[2.0] < 0.5 * err[0.0]
+    with pytest.raises(ValueError, match="bc_coef > 0 needs demonstrations"):
+        train_lean_ppo(_model(), _cfg(bc_coef=1.0), ("parallel",), 0.5, tmp_path, seed=0,
+                       val_seeds=[1], progress=False)  # fmt: skip
+
+
 def _constant_policy(model, action):
     """Make ``model`` act ``action`` (normalised) in every state, with no noise to speak of."""
     with torch.no_grad():

@@ -19,7 +19,9 @@ keeps the same pieces, in tensors:
   to the env's reward; then the reward is divided by a running standard deviation of the
   discounted return (as SB3's ``VecNormalize``);
 * ``anchor_coef``: a KL(reference || policy) penalty towards a frozen copy of the starting
-  policy (fine-tuning a BC / DAgger policy without wiping it out), and ``value_warmup``
+  policy (fine-tuning a BC / DAgger policy without wiping it out); ``bc_coef``: a behaviour
+  cloning term, the negative log-likelihood of expert actions on ``bc_batch`` demonstration
+  states per gradient step (the policy is kept near the expert, not near itself); ``value_warmup``
   updates that fit the value net only, on the starting policy's own returns, before the
   policy moves;
 * :mod:`~tunnelpark_gym.learning.curricula`: the difficulty curriculum and the reverse
@@ -73,7 +75,7 @@ __all__ = [
 class LeanPPOConfig:
     """One run. Sizes: ``n_envs`` cars, ``n_steps`` per car per update, ``epochs`` passes over
     each rollout in minibatches of ``minibatch`` states. The rest are PPO's usual knobs, plus
-    ``anchor_coef`` / ``value_warmup`` (module doc) and ``eval_every`` updates between
+    ``anchor_coef`` / ``bc_coef`` / ``value_warmup`` (module doc) and ``eval_every`` updates between
     validations of ``eval_episodes`` episodes. ``stall_cut`` K > 0: a training episode whose car
     has stayed within ``stall_radius`` m of one point for K steps is cut there like a time
     limit (bootstrapped from its value) and the car begins its next episode (0: off)."""
@@ -93,6 +95,8 @@ class LeanPPOConfig:
     max_grad_norm: float = 0.5
     target_kl: float | None = None
     anchor_coef: float = 0.0
+    bc_coef: float = 0.0
+    bc_batch: int = 1024
     value_warmup: int = 0
     normalize_reward: bool = True
     eval_every: int = 10
@@ -108,14 +112,15 @@ class LeanPPOConfig:
     def __post_init__(self) -> None:
         for name, lo in (("total_steps", 1), ("n_envs", 1), ("n_steps", 1), ("epochs", 1),
                          ("minibatch", 1), ("eval_every", 1), ("eval_episodes", 1),
-                         ("value_warmup", 0), ("threads", 0), ("stall_cut", 0)):  # fmt: skip
+                         ("value_warmup", 0), ("threads", 0), ("stall_cut", 0),
+                         ("bc_batch", 1)):  # fmt: skip
             check_int("LeanPPOConfig", name, getattr(self, name), lo=lo)
         check_number("LeanPPOConfig", "lr", self.lr, 0.0, 1.0, lo_open=True)
         check_number("LeanPPOConfig", "gamma", self.gamma, 0.0, 1.0, lo_open=True)
         check_number("LeanPPOConfig", "gae_lambda", self.gae_lambda, 0.0, 1.0)
         check_number("LeanPPOConfig", "clip", self.clip, 0.0, 1.0, lo_open=True)
         check_number("LeanPPOConfig", "stall_radius", self.stall_radius, 0.0, 100.0, lo_open=True)
-        for name in ("ent_coef", "vf_coef", "max_grad_norm", "anchor_coef"):
+        for name in ("ent_coef", "vf_coef", "max_grad_norm", "anchor_coef", "bc_coef"):
             check_number("LeanPPOConfig", name, getattr(self, name), lo=0.0)
         if self.target_kl is not None:
             check_number("LeanPPOConfig", "target_kl", self.target_kl, lo=0.0, lo_open=True)
@@ -187,16 +192,24 @@ def train_lean_ppo(
     command: str = "",
     progress: bool = True,
     extra: dict | None = None,
+    demos=None,
 ) -> dict[str, Any]:
     """Train ``model`` (an SB3 ``PPO`` whose policy is trained in place) with ``cfg`` on
     ``families`` (dealt round-robin over the cars) at ``difficulty`` (the curriculum's target);
-    writes the module doc's files into ``out`` (which must exist) and returns the summary."""
+    writes the module doc's files into ``out`` (which must exist) and returns the summary.
+    ``demos`` (:class:`~tunnelpark_gym.learning.data.Demonstrations`): the behaviour cloning
+    term's states and expert actions, needed when ``cfg.bc_coef > 0``."""
     import torch
 
     from tunnelpark_gym.vector import TunnelParkVectorEnv
 
     from .tables import plot_success_curve
 
+    if cfg.bc_coef > 0 and (demos is None or len(demos) == 0):
+        raise ValueError("LeanPPOConfig.bc_coef > 0 needs demonstrations (demos)")
+    bc = None
+    if cfg.bc_coef > 0:
+        bc = (torch.as_tensor(demos.observations), torch.as_tensor(demos.actions))
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     torch.manual_seed(seed)
@@ -389,7 +402,7 @@ def train_lean_ppo(
                 adv[t] = gae
             ret = adv + vals
             stats = _update(policy, ref, opt, cfg, b_obs, b_act, b_logp, adv, ret,
-                            value_only=update <= cfg.value_warmup)  # fmt: skip
+                            value_only=update <= cfg.value_warmup, bc=bc)  # fmt: skip
             t_upd += time.perf_counter() - td
             policy.set_training_mode(False)
             stats["lr"] = lr_now
@@ -504,7 +517,8 @@ def _values_only(policy, obs):
     return policy.value_net(policy.mlp_extractor.forward_critic(feats))
 
 
-def _update(policy, ref, opt, cfg: LeanPPOConfig, b_obs, b_act, b_logp, adv, ret, value_only):
+def _update(policy, ref, opt, cfg: LeanPPOConfig, b_obs, b_act, b_logp, adv, ret, value_only,
+            bc=None):  # fmt: skip
     import torch
 
     policy.set_training_mode(True)
@@ -516,7 +530,7 @@ def _update(policy, ref, opt, cfg: LeanPPOConfig, b_obs, b_act, b_logp, adv, ret
     advt = torch.as_tensor(adv.reshape(N), dtype=torch.float32)
     rett = torch.as_tensor(ret.reshape(N), dtype=torch.float32)
     mb = min(cfg.minibatch, N)
-    clipfracs, kls, pls, vls, anchors = [], [], [], [], []
+    clipfracs, kls, pls, vls, anchors, bcs = [], [], [], [], [], []
     for _ in range(cfg.epochs):
         perm = torch.randperm(N)
         for s in range(0, N - mb + 1, mb):
@@ -544,6 +558,11 @@ def _update(policy, ref, opt, cfg: LeanPPOConfig, b_obs, b_act, b_logp, adv, ret
                     anchor = _gaussian_kl(mu_r, ls_r, mu, ls).mean()
                     loss = loss + cfg.anchor_coef * anchor
                     anchors.append(anchor.item())
+                if bc is not None:  # the expert's actions on demonstration states
+                    j = torch.randint(bc[0].shape[0], (cfg.bc_batch,))
+                    nll = -policy.get_distribution(bc[0][j]).log_prob(bc[1][j]).mean()
+                    loss = loss + cfg.bc_coef * nll
+                    bcs.append(nll.item())
                 with torch.no_grad():
                     lr_ = logp - old_logp[idx]
                     kls.append(float(((lr_.exp() - 1) - lr_).mean()))
@@ -562,6 +581,8 @@ def _update(policy, ref, opt, cfg: LeanPPOConfig, b_obs, b_act, b_logp, adv, ret
                    clip_fraction=float(np.mean(clipfracs)))  # fmt: skip
     if anchors:
         out["anchor_kl"] = float(np.mean(anchors))
+    if bcs:
+        out["bc_nll"] = float(np.mean(bcs))
     with torch.no_grad():
         out["std"] = float(policy.log_std.exp().mean())
     return out

@@ -63,7 +63,7 @@ _LEAN_ONLY = (
     "shaping", "shaping_lateral", "shaping_lateral_lead", "shaping_heading", "shaping_position",
     "shaping_reeds_shepp", "shaping_geodesic", "difficulty_start", "start_share",
     "start_shrink_below", "start_per_kind", "anchor", "value_warmup", "stall_cut",
-    "scene_replay", "scene_replay_tries",
+    "scene_replay", "scene_replay_tries", "bc_data", "bc_coef",
 )  # fmt: skip
 
 
@@ -127,6 +127,8 @@ class RLConfig:
     stall_radius: float = 0.3
     scene_replay: float = 0.0
     scene_replay_tries: int = 4
+    bc_data: tuple[str, ...] = ()
+    bc_coef: float = 0.0
 
     @property
     def lean(self) -> bool:
@@ -152,6 +154,10 @@ class RLConfig:
         check_number(own, "stall_radius", self.stall_radius, 0.0, 100.0, lo_open=True)
         check_number(own, "scene_replay", self.scene_replay, 0.0, 1.0)
         check_int(own, "scene_replay_tries", self.scene_replay_tries, lo=1)
+        object.__setattr__(self, "bc_data", tuple(str(x) for x in self.bc_data or ()))
+        check_number(own, "bc_coef", self.bc_coef, lo=0.0)
+        if (self.bc_coef > 0) != bool(self.bc_data):
+            raise ValueError("--bc-coef and --bc-data go together (the BC term's weight and data)")
         if not self.lean:  # options only the lean loop reads: never ignored silently
             defaults = {f.name: f.default for f in fields(self)}
             for name in _LEAN_ONLY:
@@ -465,6 +471,7 @@ def _train_lean(args: RLConfig, command: str, out: Path) -> dict[str, Any]:
         gamma=args.gamma,
         ent_coef=args.ent_coef,
         anchor_coef=args.anchor,
+        bc_coef=args.bc_coef,
         value_warmup=args.value_warmup,
         eval_every=max(1, args.eval_freq // per_update),
         eval_episodes=args.eval_episodes,
@@ -493,8 +500,16 @@ def _train_lean(args: RLConfig, command: str, out: Path) -> dict[str, Any]:
     )
     seeds = data_seeds(args.seed, 980, args.eval_episodes)
     extra = {"init": args.init, "n_envs": args.n_envs, "her": False}
+    demos = None
+    if args.bc_data:  # the expert's labels, mirrored as the BC fits use them
+        from .data import load_datasets, with_mirror
+
+        demos, summaries = load_datasets(args.bc_data)
+        demos = with_mirror(demos)
+        extra["bc_data"] = summaries
+        extra["bc_states"] = len(demos)
     return train_lean_ppo(
         model, cfg, tuple(args.family), args.difficulty, out, args.seed, seeds,
         max_episode_steps=args.max_episode_steps, command=command,
-        progress=not args.no_progress, extra=extra,
+        progress=not args.no_progress, extra=extra, demos=demos,
     )  # fmt: skip
