@@ -21,9 +21,9 @@ keeps the same pieces, in tensors:
 * ``anchor_coef``: a KL(reference || policy) penalty towards a frozen copy of the starting
   policy (fine-tuning a BC / DAgger policy without wiping it out); ``bc_coef``: a behaviour
   cloning term, the negative log-likelihood of expert actions on ``bc_batch`` demonstration
-  states per gradient step (the policy is kept near the expert, not near itself); ``value_warmup``
-  updates that fit the value net only, on the starting policy's own returns, before the
-  policy moves;
+  states per gradient step (the policy is kept near the expert, not near itself);
+  ``value_warmup`` updates that fit the value net only, on the starting policy's own returns,
+  before the policy moves;
 * :mod:`~tunnelpark_gym.learning.curricula`: the difficulty curriculum and the reverse
   curriculum of starts near the goal (one radius per family, or per kind of scene);
 * :mod:`~tunnelpark_gym.learning.replay`: a share of the new episodes replay training scenes
@@ -75,8 +75,9 @@ __all__ = [
 class LeanPPOConfig:
     """One run. Sizes: ``n_envs`` cars, ``n_steps`` per car per update, ``epochs`` passes over
     each rollout in minibatches of ``minibatch`` states. The rest are PPO's usual knobs, plus
-    ``anchor_coef`` / ``bc_coef`` / ``value_warmup`` (module doc) and ``eval_every`` updates between
-    validations of ``eval_episodes`` episodes. ``stall_cut`` K > 0: a training episode whose car
+    ``anchor_coef`` / ``bc_coef`` / ``value_warmup`` (module doc), ``replay`` (scene replay,
+    :mod:`~tunnelpark_gym.learning.replay`) and ``eval_every`` updates between validations of
+    ``eval_episodes`` episodes. ``stall_cut`` K > 0: a training episode whose car
     has stayed within ``stall_radius`` m of one point for K steps is cut there like a time
     limit (bootstrapped from its value) and the car begins its next episode (0: off)."""
 

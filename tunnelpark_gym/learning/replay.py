@@ -5,13 +5,13 @@ A batched env draws each car's next scene from that car's own generator
 (:class:`tunnelpark_gym.vector.TunnelParkVectorEnv`), so a scene is named exactly by the
 generator state it was drawn from. :class:`_SceneReplay` keeps each car's current scene as that
 state; a fresh episode that fails puts its scene into a buffer, and a share of the cars that
-begin a new episode draw a scene from the buffer instead of a fresh one (the car's generator
-is set to the scene's state for the draw, at the difficulty the scene was drawn at, and put
-back after it, so its own sequence of fresh scenes goes on unchanged). A replayed scene may
-start near its goal, as any episode may (the start curriculum of
-:mod:`~tunnelpark_gym.learning.curricula`). A replayed scene that parks leaves the buffer; one that fails
-goes back in until it has been tried ``tries`` times. A policy that parks most scenes sees its
-failures a share of the time rather than a few per cent of it. The env's reward,
+begin a new episode draw a scene from the buffer instead of a fresh one (the car's generator is
+set to the scene's state for the draw, at the difficulty the scene was drawn at, and put back
+after it, so its own sequence of fresh scenes goes on unchanged). A replayed scene may start
+near its goal, as any episode may (the start curriculum of
+:mod:`~tunnelpark_gym.learning.curricula`). A replayed scene that parks leaves the buffer; one
+that fails goes back in until it has been tried ``tries`` times. A policy that parks most scenes
+sees its failures a share of the time rather than a few per cent of it. The env's reward,
 ``is_success`` and scenes are unchanged: only which of them a car meets, and how often.
 """
 
