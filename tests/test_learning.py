@@ -825,6 +825,17 @@ def test_train_rl_rejects_bad_combinations(tmp_path):
         train_rl.main(
             ["--algo", "sac", "--init", "x.zip", "--timesteps", "10", "--out", str(tmp_path / "b")]
         )
+    with pytest.raises(SystemExit, match="--bc-data: dataset .* does not exist"):
+        train_rl.main(["--algo", "ppo", "--bc-data", str(tmp_path / "none"), "--bc-coef", "1",
+                       "--timesteps", "10", "--out", str(tmp_path / "f")])  # fmt: skip
+    assert not (tmp_path / "f").exists()  # nothing left behind to block a re-run
+    from tunnelpark_gym.learning.data import Demonstrations
+
+    small = tmp_path / "small.npz"  # observations of another env: 5 numbers a state
+    Demonstrations(np.zeros((3, 5)), np.zeros((3, 2)), np.zeros(3, dtype=int)).save(small)
+    with pytest.raises(SystemExit, match=r"--bc-data holds observations \(5,\)"):
+        train_rl.main(["--algo", "ppo", "--bc-data", str(small), "--bc-coef", "1",
+                       "--timesteps", "10", "--out", str(tmp_path / "g")])  # fmt: skip
     with pytest.raises(SystemExit, match="--bc-coef and --bc-data go together"):
         train_rl.main(["--algo", "ppo", "--bc-coef", "1", "--timesteps", "10",
                        "--out", str(tmp_path / "e")])  # fmt: skip

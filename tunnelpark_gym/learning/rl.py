@@ -346,7 +346,12 @@ def train(args: RLConfig, command: str) -> dict[str, Any]:
     if args.threads:
         torch.set_num_threads(args.threads)
     if args.lean:
-        return _train_lean(args, command, out)
+        try:
+            return _train_lean(args, command, out)
+        except ValueError:  # bad input found before anything was written: no empty folder left
+            if not any(out.iterdir()):
+                out.rmdir()
+            raise
     env_id = ENV_GOAL if args.her else ENV_FLAT
     fams = tuple(args.family)
     limit = args.max_episode_steps
@@ -449,6 +454,20 @@ def _train_lean(args: RLConfig, command: str, out: Path) -> dict[str, Any]:
     from .replay import SceneReplay
 
     probe = gym.make(ENV_FLAT)
+    demos = summaries = None
+    if args.bc_data:  # the expert's labels, mirrored as the BC fits use them
+        from .data import load_datasets, with_mirror
+
+        try:
+            demos, summaries = load_datasets(args.bc_data)
+        except (OSError, KeyError) as exc:
+            raise ValueError(f"--bc-data: {exc}") from None
+        if demos.observations.shape[1:] != probe.observation_space.shape:
+            raise ValueError(
+                f"--bc-data holds observations {demos.observations.shape[1:]}, the env"
+                f" {probe.observation_space.shape}"
+            )
+        demos = with_mirror(demos)
     if args.init:
         model = load_ppo(args.init)
         if model.observation_space.shape != probe.observation_space.shape:
@@ -500,12 +519,7 @@ def _train_lean(args: RLConfig, command: str, out: Path) -> dict[str, Any]:
     )
     seeds = data_seeds(args.seed, 980, args.eval_episodes)
     extra = {"init": args.init, "n_envs": args.n_envs, "her": False}
-    demos = None
-    if args.bc_data:  # the expert's labels, mirrored as the BC fits use them
-        from .data import load_datasets, with_mirror
-
-        demos, summaries = load_datasets(args.bc_data)
-        demos = with_mirror(demos)
+    if demos is not None:
         extra["bc_data"] = summaries
         extra["bc_states"] = len(demos)
     return train_lean_ppo(
