@@ -57,7 +57,7 @@ from tunnelpark_gym import MAX_EPISODE_STEPS
 from .curricula import Curriculum, Shaping, StartCurriculum, _NearStarts
 from .data import train_env_seed
 from .evaluation import evaluate_batched
-from .replay import SceneReplay, _SceneReplay
+from .replay import SceneReplay, _SceneReplay, with_replays
 
 __all__ = [
     "LeanPPOConfig",
@@ -206,10 +206,10 @@ def train_lean_ppo(
 
     from .tables import plot_success_curve
 
-    if cfg.bc_coef > 0 and (demos is None or len(demos) == 0):
-        raise ValueError("LeanPPOConfig.bc_coef > 0 needs demonstrations (demos)")
-    bc = None
+    bc = None  # the BC term's states and labels
     if cfg.bc_coef > 0:
+        if demos is None or len(demos) == 0:
+            raise ValueError("LeanPPOConfig.bc_coef > 0 needs demonstrations (demos)")
         bc = (torch.as_tensor(demos.observations), torch.as_tensor(demos.actions))
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
@@ -275,12 +275,7 @@ def train_lean_ppo(
             replay.began(env, mask)
             r_obs, r_info, replayed = replay.restart(env, mask)
             if r_obs is not None:
-                obs_now = obs_now.copy()
-                obs_now[replayed] = r_obs[replayed]
-                new_info = dict(new_info)
-                for key in ("distance", "heading_error", "speed", "state"):
-                    new_info[key] = np.array(new_info[key], copy=True)
-                    new_info[key][replayed] = r_info[key][replayed]
+                obs_now, new_info = with_replays(obs_now, new_info, r_obs, r_info, replayed)
         if shp.lateral_lead:  # the reset cars' new scenes
             ahead = shp.lateral_ahead(env.scenario_names, wheelbase)
         m = np.flatnonzero(mask)  # only those cars' potentials: the path term is not cheap

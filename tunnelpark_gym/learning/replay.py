@@ -128,3 +128,19 @@ class _SceneReplay:
     def success_rate(self) -> float:
         """Share of the replays so far that parked (nan before the first)."""
         return self.replay_successes / self.replays if self.replays else float("nan")
+
+
+#: the info keys the lean loop reads for a new episode (its potential)
+_START_KEYS = ("distance", "heading_error", "speed", "state")
+
+
+def with_replays(obs, info, r_obs, r_info, replayed: np.ndarray):
+    """``obs`` and ``info`` (a step's) with the rows of the cars ``replayed`` taken from the
+    replay's reset (``r_obs``, ``r_info``): copies, the inputs unchanged."""
+    obs = obs.copy()
+    obs[replayed] = r_obs[replayed]
+    info = dict(info)
+    for key in _START_KEYS:
+        info[key] = np.array(info[key], copy=True)
+        info[key][replayed] = r_info[key][replayed]
+    return obs, info

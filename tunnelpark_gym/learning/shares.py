@@ -14,6 +14,9 @@ __all__ = ["FAMILY_WEIGHTS", "cell_name", "family_shares", "round_plan", "round_
 #: how a round shares its rollouts between the families (:attr:`DaggerConfig.family_weights`)
 FAMILY_WEIGHTS = ("equal", "weakest", "weakest-cell")
 
+#: the most rollouts of one family in a round (``data_seeds``' stage size)
+MAX_PER_FAMILY = 1000
+
 
 def cell_name(family: str, difficulty: float) -> str:
     """The name of a (family, difficulty) cell: ``"parallel@0.9"``."""
@@ -64,8 +67,8 @@ def round_plan(config, stats: Sequence) -> dict[str, list[float]]:
     plan: dict[str, list[float]] = {f: [] for f in fams}
     for f, d in cells:
         plan[f] += [d] * shares[cell_name(f, d)]
-    for f in fams:  # data_seeds' stage size: at most 1000 rollouts of a family per round
-        plan[f] = plan[f][:1000]
+    for f in fams:
+        plan[f] = plan[f][:MAX_PER_FAMILY]
     return plan
 
 
@@ -79,4 +82,4 @@ def round_shares(config, stats: Sequence) -> dict[str, int]:
     success = last.eval_success or last.rollout_success
     failure = {f: 1.0 - success[f] for f in fams if f in success}
     shares = family_shares(failure, fams, config.episodes_per_round * len(fams))
-    return {f: min(n, 1000) for f, n in shares.items()}  # data_seeds' stage size
+    return {f: min(n, MAX_PER_FAMILY) for f, n in shares.items()}
