@@ -159,6 +159,12 @@ def build_parser() -> argparse.ArgumentParser:
     lean.add_argument("--activation", choices=("tanh", "relu"), default="tanh")
     lean.add_argument("--log-std-init", type=float, default=-0.5)
     lean.add_argument("--goal-zoom", type=float, default=0.5, help="m; 0: off (GoalZoom)")
+    lean.add_argument(
+        "--lidar-conv", type=int, nargs="*", default=[], metavar="C",
+        help="channels of circular convolutions over the lidar ring (e.g. 16 32 32; "
+             "tunnelpark_gym.learning.features.RingLidar); none: the rays are flat MLP inputs",
+    )  # fmt: skip
+    lean.add_argument("--lidar-kernel", type=int, default=5, metavar="K", help="rays (odd)")
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--no-progress", action="store_true")
     add_config_argument(p)

@@ -797,6 +797,32 @@ def test_train_rl_passes_the_start_curriculum_options_on(tmp_path):
     assert shaping["geodesic"] == 0.7
 
 
+def test_train_rl_builds_the_ring_lidar_network(tmp_path):
+    from stable_baselines3 import PPO
+
+    from experiments import train_rl
+    from tunnelpark_gym.learning.features import RingLidar
+
+    out = tmp_path / "ring"
+    rc = train_rl.main(
+        ["--algo", "ppo", "--n-steps", "16", "--timesteps", "64", "--n-envs", "4",
+         "--eval-freq", "64", "--eval-episodes", "1", "--seed", "0", "--family", "parallel",
+         "--lidar-conv", "4", "8", "--lidar-kernel", "3", "--net-arch", "32",
+         "--max-episode-steps", "4", "--out", str(out), "--no-progress"]
+    )  # fmt: skip
+    assert rc == 0
+    extractor = PPO.load(out / "model.zip").policy.features_extractor
+    assert isinstance(extractor, RingLidar)
+    convs = [m for m in extractor.modules() if m.__class__.__name__ == "Conv1d"]
+    assert [c.out_channels for c in convs] == [4, 8] and convs[0].kernel_size == (3,)
+    with pytest.raises(SystemExit, match="--lidar-conv cannot change the network of --init"):
+        train_rl.main(["--algo", "ppo", "--init", str(out / "model.zip"), "--lidar-conv", "4",
+                       "--timesteps", "64", "--out", str(tmp_path / "init")])  # fmt: skip
+    with pytest.raises(SystemExit, match="lidar_kernel must be an odd number"):
+        train_rl.main(["--algo", "ppo", "--lidar-conv", "4", "--lidar-kernel", "4",
+                       "--timesteps", "64", "--out", str(tmp_path / "bad")])  # fmt: skip
+
+
 def test_train_rl_ppo_starts_from_a_bc_model(tmp_path):
     from stable_baselines3 import PPO
 
@@ -845,7 +871,8 @@ def test_train_rl_rejects_bad_combinations(tmp_path):
     for flags in (["--shaping-geodesic", "1"], ["--start-share", "0.5"],
                   ["--shaping-heading", "2"], ["--shaping-lateral-lead"],
                   ["--scene-replay", "0.3"], ["--scene-replay-tries", "2"],
-                  ["--bc-data", "x", "--bc-coef", "1"]):  # fmt: skip
+                  ["--bc-data", "x", "--bc-coef", "1"], ["--lidar-conv", "8"],
+                  ["--net-arch", "64"]):  # fmt: skip
         with pytest.raises(SystemExit, match=f"{flags[0]} needs the lean loop"):
             train_rl.main(["--algo", "ppo", "--trainer", "sb3", *flags, "--timesteps", "10",
                            "--out", str(tmp_path / "d")])  # fmt: skip

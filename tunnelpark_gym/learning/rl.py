@@ -63,8 +63,10 @@ _LEAN_ONLY = (
     "shaping", "shaping_lateral", "shaping_lateral_lead", "shaping_heading", "shaping_position",
     "shaping_reeds_shepp", "shaping_geodesic", "difficulty_start", "start_share",
     "start_shrink_below", "start_per_kind", "anchor", "value_warmup", "stall_cut",
-    "scene_replay", "scene_replay_tries", "bc_data", "bc_coef",
+    "scene_replay", "scene_replay_tries", "bc_data", "bc_coef", "net_arch", "activation",
+    "log_std_init", "goal_zoom", "lidar_conv", "lidar_kernel",
 )  # fmt: skip
+_NETWORK = ("net_arch", "activation", "log_std_init", "goal_zoom", "lidar_conv", "lidar_kernel")
 
 
 @dataclass(frozen=True)
@@ -123,6 +125,8 @@ class RLConfig:
     activation: str = "tanh"
     log_std_init: float = -0.5
     goal_zoom: float = 0.5
+    lidar_conv: tuple[int, ...] = ()
+    lidar_kernel: int = 5
     stall_cut: int = 0
     stall_radius: float = 0.3
     scene_replay: float = 0.0
@@ -158,6 +162,8 @@ class RLConfig:
         check_number(own, "bc_coef", self.bc_coef, lo=0.0)
         if (self.bc_coef > 0) != bool(self.bc_data):
             raise ValueError("--bc-coef and --bc-data go together (the BC term's weight and data)")
+        object.__setattr__(self, "net_arch", tuple(self.net_arch))
+        object.__setattr__(self, "lidar_conv", tuple(self.lidar_conv or ()))
         if not self.lean:  # options only the lean loop reads: never ignored silently
             defaults = {f.name: f.default for f in fields(self)}
             for name in _LEAN_ONLY:
@@ -176,7 +182,6 @@ class RLConfig:
         check_choice(own, "start_mode", self.start_mode, START_MODES)
         if self.difficulty_start is not None:
             check_number(own, "difficulty_start", self.difficulty_start, 0.0, 1.0)
-        object.__setattr__(self, "net_arch", tuple(self.net_arch))
         if self.her and self.algo != "sac":
             raise ValueError("--her needs --algo sac")
         if self.init and self.algo != "ppo":
@@ -196,6 +201,16 @@ class RLConfig:
                 raise ValueError(f"unknown family {f!r}; choose from {FAMILIES}")
         if self.init and not Path(self.init).is_file():
             raise ValueError(f"--init {self.init!r} does not exist")
+        if self.init:  # the network is the --init model's: its options would be ignored
+            defaults = {f.name: f.default for f in fields(self)}
+            for name in _NETWORK:
+                if getattr(self, name) != defaults[name]:
+                    flag = "--" + name.replace("_", "-")
+                    raise ValueError(f"{flag} cannot change the network of --init {self.init!r}")
+        from .model import PolicySpec  # the network's options, checked before any work
+
+        PolicySpec(self.net_arch, self.activation, self.log_std_init, self.goal_zoom,
+                   self.lidar_conv, self.lidar_kernel)  # fmt: skip
 
 
 class FamilyMix(gym.Wrapper):
@@ -476,7 +491,10 @@ def _train_lean(args: RLConfig, command: str, out: Path) -> dict[str, Any]:
                 f" the env {probe.observation_space.shape}"
             )
     else:
-        spec = PolicySpec(args.net_arch, args.activation, args.log_std_init, args.goal_zoom)
+        spec = PolicySpec(
+            args.net_arch, args.activation, args.log_std_init, args.goal_zoom,
+            args.lidar_conv, args.lidar_kernel,
+        )  # fmt: skip
         model = make_ppo(probe.observation_space, probe.action_space, spec, args.seed)
     probe.close()
     per_update = args.n_envs * args.n_steps
