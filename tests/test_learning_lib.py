@@ -400,3 +400,14 @@ def test_a_stop_inside_compiled_code_stays_a_stop_not_a_task_error():
         workers._call(task, None, 0)
     err = workers._call(lambda s, p: 1 / 0, None, 0)
     assert isinstance(err, workers.TaskError) and "ZeroDivisionError" in err.message
+
+
+def test_a_rounds_record_names_the_rollouts_that_raised():
+    """An errored rollout is counted and its message kept for dagger.json (not only a count)."""
+    from tunnelpark_gym.learning.dagger import RoundStats, _record_stats
+    from tunnelpark_gym.learning.rollout import _error_record
+
+    recs = [_error_record(17, "lot", "ValueError: boom"), _error_record(18, "parallel", "")]
+    st = _record_stats(RoundStats(round=1, beta=0.5), recs, ("lot", "parallel"))
+    assert st.errors == 1 and st.episodes == 2
+    assert st.error_messages == ["seed 17 (lot): ValueError: boom"]

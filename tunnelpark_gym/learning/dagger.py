@@ -272,6 +272,7 @@ class RoundStats:
     rollout_collision: dict[str, float] = field(default_factory=dict)
     expert_failures: int = 0
     errors: int = 0
+    error_messages: list[str] = field(default_factory=list)  # "seed S (family): message"
     cut: int = 0
     label_seconds: float = 0.0
     collect_seconds: float = 0.0
@@ -450,6 +451,7 @@ def _record_stats(st: RoundStats, recs: Sequence[EpisodeRecord], families) -> Ro
     st.rollout_success, st.rollout_collision = _family_rates(recs, families)
     st.expert_failures = sum(r.expert_failed for r in recs)
     st.errors = sum(bool(r.error) for r in recs)
+    st.error_messages = [f"seed {r.seed} ({r.family}): {r.error}" for r in recs if r.error]
     st.cut = sum(r.cut for r in recs)
     st.label_seconds = float(sum(r.label_seconds for r in recs))
     st.label_counts = {}
