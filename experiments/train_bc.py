@@ -18,8 +18,9 @@ Writes ``MODEL.zip`` (a vanilla ``stable_baselines3.PPO``: ``PPO.load(MODEL)`` g
 runs it; the observation standardisation is folded into its first layers), ``MODEL.json``
 (the command, seeds, data summary, per-epoch losses, wall time) and ``MODEL_curves.png``
 (training and validation loss per epoch) and ``MODEL_settings.toml`` (the resolved settings;
-``--config FILE`` reads such a TOML file, flags override it). The work is
-:mod:`tunnelpark_gym.learning.bc`'s.
+``--config FILE`` reads such a TOML file, flags override it). Ctrl-C or SIGTERM after the
+first epoch stops the fit and writes all of these for the best finished epoch (its JSON says
+``"interrupted": true``; exit status 130). The work is :mod:`tunnelpark_gym.learning.bc`'s.
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ from tunnelpark_gym.learning.config import (
 )
 from tunnelpark_gym.learning.data import load_datasets
 from tunnelpark_gym.learning.model import export_ppo
+from tunnelpark_gym.learning.workers import interruptible
 
 __all__ = ["build_parser", "main", "fit", "load_datasets", "observation_space_for"]
 
@@ -97,7 +99,16 @@ def main(argv: list[str] | None = None) -> int:
     space = observation_space_for(demos, env_spec)
     t_load = time.perf_counter() - t0
     t1 = time.perf_counter()
-    model, normalizer, hist, train, val = fit(demos, space, spec, config, not args.no_progress)
+    try:
+        with interruptible():  # Ctrl-C / SIGTERM: keep the best finished epoch (train_bc doc)
+            model, normalizer, hist, train, val = fit(
+                demos, space, spec, config, not args.no_progress, keep_on_interrupt=True
+            )
+    except KeyboardInterrupt:
+        print(
+            "train_bc: interrupted before the first epoch ended; nothing written", file=sys.stderr
+        )
+        return 130
     t_train = time.perf_counter() - t1
     command = "python -m experiments.train_bc " + shlex.join(sys.argv[1:] if argv is None else argv)
     meta = {
@@ -119,6 +130,7 @@ def main(argv: list[str] | None = None) -> int:
         "load_seconds": t_load,
         "train_seconds": t_train,
         "torch_threads": torch.get_num_threads(),
+        "interrupted": hist.interrupted,
     }
     path = export_ppo(model, normalizer, out, meta)
     curves = path.with_name(path.stem + "_curves.png")
@@ -130,6 +142,13 @@ def main(argv: list[str] | None = None) -> int:
         f"validation action MSE {meta['final_val_mse']:.4f}; training {t_train:.1f} s"
     )
     print(f"wrote {path}, {path.with_suffix('.json')}, {curves}")
+    if hist.interrupted:
+        print(
+            f"train_bc: interrupted after {len(hist.seconds)} of {config.epochs} epochs; the model"
+            " is the best finished epoch's",
+            file=sys.stderr,
+        )
+        return 130
     return 0
 
 

@@ -29,6 +29,7 @@ from tunnelpark_gym.learning.rl import (
     make_vec_env,
     train,
 )
+from tunnelpark_gym.learning.workers import interruptible
 
 __all__ = ["FamilyMix", "make_vec_env", "train", "build_parser", "main"]
 
@@ -186,7 +187,8 @@ def main(argv: list[str] | None = None) -> int:
         shutil.rmtree(out)
     command = "python -m experiments.train_rl " + shlex.join(sys.argv[1:] if argv is None else argv)
     try:
-        s = train(config, command)
+        with interruptible():  # SIGTERM too stops at the next update, keeping everything
+            s = train(config, command)
     except ValueError as exc:
         raise SystemExit(f"train_rl: {exc}") from None
     except KeyboardInterrupt:

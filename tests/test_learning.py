@@ -462,6 +462,87 @@ def test_train_bc_refuses_to_overwrite(minari_dir, tmp_path):
         train_bc.main(["--dataset", str(tmp_path / "none"), "--out", str(tmp_path / "y")])
 
 
+def _interrupt_at(monkeypatch, epoch: int, batch: int, batches_per_epoch: int) -> None:
+    """Make the BC loss raise KeyboardInterrupt (as Ctrl-C would) at that epoch's batch."""
+    import tunnelpark_gym.learning.bc as bc
+
+    monkeypatch.undo()  # one interrupt at a time: wrap the real loss
+    calls = {"n": 0}
+    real = bc._loss
+
+    def loss(policy, obs, act, kind):
+        if torch.is_grad_enabled():  # training batches only, not the validation pass
+            if calls["n"] == epoch * batches_per_epoch + batch:
+                raise KeyboardInterrupt
+            calls["n"] += 1
+        return real(policy, obs, act, kind)
+
+    monkeypatch.setattr(bc, "_loss", loss)
+
+
+def test_an_interrupted_bc_fit_keeps_its_best_finished_epoch(minari_dir, monkeypatch):
+    from tunnelpark_gym.learning.bc import fit
+
+    demos, _ = L.load_minari(minari_dir, success_only=False)
+    space = gym.make(ENV_ID).observation_space
+    cfg = L.BCConfig(epochs=4, batch_size=64, seed=3, mirror=False)
+    train, _ = demos.split(cfg.val_fraction, L.seed_everything(cfg.seed))
+    per_epoch = math.ceil(len(train) / cfg.batch_size)
+    assert per_epoch >= 3
+
+    def weights(model):
+        return {k: v.clone() for k, v in model.policy.state_dict().items()}
+
+    # interrupted at the first batch of the third epoch: nothing of that epoch has run
+    _interrupt_at(monkeypatch, 2, 0, per_epoch)
+    m_clean, _, h_clean, *_ = fit(
+        demos, space, L.PolicySpec((16,)), cfg, False, keep_on_interrupt=True
+    )
+    assert h_clean.interrupted and len(h_clean.seconds) == 2 and len(h_clean.val_mse) == 2
+    assert h_clean.best_epoch == int(np.argmin(h_clean.val_mse))
+    # interrupted two batches later: those updates are dropped, the weights are the same
+    _interrupt_at(monkeypatch, 2, 2, per_epoch)
+    m_late, _, h_late, *_ = fit(
+        demos, space, L.PolicySpec((16,)), cfg, False, keep_on_interrupt=True
+    )
+    assert h_late.interrupted and len(h_late.seconds) == 2
+    a, b = weights(m_clean), weights(m_late)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    # an uninterrupted fit does not say it was
+    monkeypatch.undo()
+    *_, h_full = fit(demos, space, L.PolicySpec((16,)), cfg, False, keep_on_interrupt=True)[:3]
+    assert not h_full.interrupted and len(h_full.seconds) == 4
+    # without the flag (DAgger), or before the first epoch ends, the interrupt goes on up
+    _interrupt_at(monkeypatch, 1, 1, per_epoch)
+    with pytest.raises(KeyboardInterrupt):
+        fit(demos, space, L.PolicySpec((16,)), cfg, False)
+    _interrupt_at(monkeypatch, 0, 1, per_epoch)
+    with pytest.raises(KeyboardInterrupt):
+        fit(demos, space, L.PolicySpec((16,)), cfg, False, keep_on_interrupt=True)
+
+
+def test_train_bc_writes_the_best_finished_epoch_when_interrupted(
+    minari_dir, tmp_path, monkeypatch
+):
+    from experiments import train_bc
+
+    demos, _ = L.load_minari(minari_dir, success_only=False)
+    cfg_seed, val_fraction = 0, L.BCConfig().val_fraction
+    train, _ = demos.split(val_fraction, L.seed_everything(cfg_seed))
+    per_epoch = math.ceil(2 * len(train) / 64)  # mirrored
+    args = ["--dataset", str(minari_dir), "--epochs", "5", "--batch-size", "64",
+            "--net-arch", "16", "--seed", str(cfg_seed), "--no-progress", "--all-episodes"]  # fmt: skip
+    _interrupt_at(monkeypatch, 0, 1, per_epoch)
+    assert train_bc.main([*args, "--out", str(tmp_path / "a")]) == 130
+    assert not (tmp_path / "a.zip").exists() and not (tmp_path / "a.json").exists()
+    _interrupt_at(monkeypatch, 1, 1, per_epoch)
+    assert train_bc.main([*args, "--out", str(tmp_path / "b")]) == 130
+    meta = json.loads((tmp_path / "b.json").read_text())
+    assert meta["interrupted"] is True and len(meta["history"]["seconds"]) == 1
+    assert meta["history"]["best_epoch"] == 0
+    L.load_ppo(tmp_path / "b.zip")  # a whole checkpoint
+
+
 # ---------------------------------------------------------------------------- DAgger
 def _random_learner(tmp_path: Path) -> Path:
     env = gym.make(ENV_ID)

@@ -88,7 +88,8 @@ class BCConfig:
 @dataclass
 class BCHistory:
     """Per-epoch figures: the training objective, validation objective and validation MSE of
-    the mean action (normalised action units squared), wall seconds per epoch."""
+    the mean action (normalised action units squared), wall seconds per epoch; ``interrupted``:
+    the fit was stopped (SIGINT / SIGTERM) after ``len(seconds)`` finished epochs."""
 
     train_loss: list[float] = field(default_factory=list)
     val_loss: list[float] = field(default_factory=list)
@@ -96,6 +97,7 @@ class BCHistory:
     train_mse: list[float] = field(default_factory=list)
     seconds: list[float] = field(default_factory=list)
     best_epoch: int = -1
+    interrupted: bool = False
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -135,10 +137,17 @@ def train_bc(
     config: BCConfig,
     progress: bool = True,
     desc: str = "BC",
+    keep_on_interrupt: bool = False,
 ) -> BCHistory:
     """Fit ``policy`` (an SB3 ``ActorCriticPolicy``, acting on normalised observations) to the
     labels of ``train``; validation on ``val`` after every epoch (skipped when empty). Keeps
-    the best validation epoch's weights (the last epoch's without validation)."""
+    the best validation epoch's weights (the last epoch's without validation).
+
+    ``keep_on_interrupt``: a ``KeyboardInterrupt`` (Ctrl-C; SIGTERM too within
+    :func:`~tunnelpark_gym.learning.workers.interruptible`) after at least one finished epoch
+    ends the fit there instead of propagating: the epoch in progress is dropped, the best
+    finished epoch's weights are kept and ``history.interrupted`` is set. Before the first
+    epoch ends, or without the flag (DAgger stops its whole run), the interrupt propagates."""
     import torch
     from tqdm import tqdm
 
@@ -164,41 +173,47 @@ def train_bc(
     best, best_state = math.inf, None
     policy.set_training_mode(True)
     bar = tqdm(range(config.epochs), desc=desc, disable=not progress, file=sys.stderr)
-    for epoch in bar:
-        t0 = time.perf_counter()
-        perm = torch.randperm(n, generator=gen)
-        run_loss = run_mse = 0.0
-        for k in range(steps_per_epoch):
-            idx = perm[k * config.batch_size : (k + 1) * config.batch_size]
-            loss, mse = _loss(policy, obs_t[idx], act_t[idx], config.loss)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(params, config.grad_clip)
-            opt.step()
-            sched.step()
-            run_loss += float(loss.detach()) * len(idx)
-            run_mse += float(mse.detach()) * len(idx)
-        hist.train_loss.append(run_loss / n)
-        hist.train_mse.append(run_mse / n)
-        if val_obs is not None:
-            policy.set_training_mode(False)
-            with torch.no_grad():
-                vl, vm = _loss(policy, val_obs, val_act, config.loss)
-            policy.set_training_mode(True)
-            hist.val_loss.append(float(vl))
-            hist.val_mse.append(float(vm))
-            score = float(vm)
-        else:
-            score = -epoch  # keep the last
-        if score < best:
-            best = score
-            hist.best_epoch = epoch
-            best_state = copy.deepcopy(policy.state_dict())
-        hist.seconds.append(time.perf_counter() - t0)
-        post = {"loss": f"{hist.train_loss[-1]:.4f}"}
-        if hist.val_mse:
-            post["val_mse"] = f"{hist.val_mse[-1]:.4f}"
-        bar.set_postfix(post)
+    try:
+        for epoch in bar:
+            t0 = time.perf_counter()
+            perm = torch.randperm(n, generator=gen)
+            run_loss = run_mse = 0.0
+            for k in range(steps_per_epoch):
+                idx = perm[k * config.batch_size : (k + 1) * config.batch_size]
+                loss, mse = _loss(policy, obs_t[idx], act_t[idx], config.loss)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(params, config.grad_clip)
+                opt.step()
+                sched.step()
+                run_loss += float(loss.detach()) * len(idx)
+                run_mse += float(mse.detach()) * len(idx)
+            hist.train_loss.append(run_loss / n)
+            hist.train_mse.append(run_mse / n)
+            if val_obs is not None:
+                policy.set_training_mode(False)
+                with torch.no_grad():
+                    vl, vm = _loss(policy, val_obs, val_act, config.loss)
+                policy.set_training_mode(True)
+                hist.val_loss.append(float(vl))
+                hist.val_mse.append(float(vm))
+                score = float(vm)
+            else:
+                score = -epoch  # keep the last
+            if score < best:  # the copy first: an interrupt leaves a consistent pair
+                state = copy.deepcopy(policy.state_dict())
+                best, best_state, hist.best_epoch = score, state, epoch
+            hist.seconds.append(time.perf_counter() - t0)
+            post = {"loss": f"{hist.train_loss[-1]:.4f}"}
+            if hist.val_mse:
+                post["val_mse"] = f"{hist.val_mse[-1]:.4f}"
+            bar.set_postfix(post)
+    except KeyboardInterrupt:
+        if not keep_on_interrupt or best_state is None:
+            raise
+        hist.interrupted = True
+    finally:
+        bar.close()
     if best_state is not None:
         policy.load_state_dict(best_state)
     policy.set_training_mode(False)
@@ -267,9 +282,10 @@ def fit(
     spec: PolicySpec,
     config: BCConfig,
     progress: bool = True,
+    keep_on_interrupt: bool = False,
 ):
-    """Split by episode, fit a normaliser on the training split, train. Returns
-    ``(model, normalizer, history, train, val)``."""
+    """Split by episode, fit a normaliser on the training split, train (``keep_on_interrupt``:
+    as :func:`train_bc`). Returns ``(model, normalizer, history, train, val)``."""
     rng = seed_everything(config.seed)
     train, val = demos.split(config.val_fraction, rng)
     normalizer = ObsNormalizer.fit((with_mirror(train) if config.mirror else train).observations)
@@ -277,5 +293,13 @@ def fit(
         observation_space, gym.spaces.Box(-1.0, 1.0, (2,), np.float32), spec, config.seed
     )
     attach_normalizer(model.policy, normalizer)
-    history = train_bc(model.policy, normalizer, train, val, config, progress=progress)
+    history = train_bc(
+        model.policy,
+        normalizer,
+        train,
+        val,
+        config,
+        progress=progress,
+        keep_on_interrupt=keep_on_interrupt,
+    )
     return model, normalizer, history, train, val
