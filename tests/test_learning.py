@@ -510,7 +510,7 @@ def test_an_interrupted_bc_fit_keeps_its_best_finished_epoch(minari_dir, monkeyp
     assert all(torch.equal(a[k], b[k]) for k in a)
     # an uninterrupted fit does not say it was
     monkeypatch.undo()
-    *_, h_full = fit(demos, space, L.PolicySpec((16,)), cfg, False, keep_on_interrupt=True)[:3]
+    _, _, h_full, *_ = fit(demos, space, L.PolicySpec((16,)), cfg, False, keep_on_interrupt=True)
     assert not h_full.interrupted and len(h_full.seconds) == 4
     # without the flag (DAgger), or before the first epoch ends, the interrupt goes on up
     _interrupt_at(monkeypatch, 1, 1, per_epoch)
