@@ -1,6 +1,6 @@
 """Planner versus policies on the same seeded TunnelPark scenarios and on your own case files.
 
-    python -m experiments.evaluate --policy planner|random|bc|dagger|PATH [...]
+    python -m experiments.evaluate --policy planner|random|bc|dagger|generalist|PATH[+shield] [...]
         [--family F [F ...] --episodes N] [--cases DIR_OR_FILE [...]] --seed S
         [--difficulty 0.5] [--max-episode-steps 600] [--workers K] [--ray ADDRESS]
         [--out DIR] [--json] [--video] [--video-episodes 2] [--overwrite] [--config FILE]
@@ -85,7 +85,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--policy",
         nargs="+",
         default=["planner"],
-        help="planner, random, bc, dagger, or an SB3 model .zip (the planner is always included)",
+        help="planner, random, bc, dagger, rl, rl_ft, generalist, or an SB3 model .zip (the "
+        "planner is always included); NAME+shield puts a learned policy behind the lidar "
+        "braking shield (tunnelpark_gym.learning.shield)",
     )
     ap.add_argument("--family", nargs="+", help=f"scenario families: {EVAL_FAMILIES}")
     ap.add_argument(

@@ -557,12 +557,14 @@ def evaluate_batched(
     n = len(fams)
     outcome = np.zeros(n, dtype=np.int64)  # 0 running, 1 parked, 2 collision, 3 time-out
     returns = np.zeros(n)
+    start = np.ones(n, dtype=bool)  # SB3's episode_start: True on an episode's first step
     while (outcome == 0).any():
         with torch.no_grad():
-            act, _ = policy.predict(obs, deterministic=True)
+            act, _ = policy.predict(obs, episode_start=start, deterministic=True)
         obs, rew, term, trunc, info = env.step(act)
         returns += np.where(outcome == 0, rew, 0.0)
-        done = (term | trunc) & (outcome == 0)
+        start = term | trunc
+        done = start & (outcome == 0)
         if done.any():
             fin = info["final_info"]
             ok = np.asarray(fin["is_success"], dtype=bool)

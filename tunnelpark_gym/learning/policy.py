@@ -11,6 +11,8 @@ spec                policy
 ``bc``, ``dagger``  the checkpoints shipped in :mod:`tunnelpark_gym.policies`
                     (:func:`tunnelpark_gym.policies.shipped_path`); missing ones raise
                     :class:`PolicyUnavailable`
+``SPEC+shield``     the policy ``SPEC`` behind :class:`tunnelpark_gym.learning.shield.LidarShield`
+                    (brakes where the lidar says the next action would hit)
 ``PATH.zip``        a stable-baselines3 model: an algorithm archive (``model.save``: PPO, A2C,
                     SAC, TD3, DDPG, DQN; the algorithm is read from the archive's ``data``) or
                     a bare policy (``model.policy.save``); ``PATH.json`` beside it may give
@@ -279,6 +281,13 @@ def load_policy(spec: str) -> Policy:
         raise ValueError(f"a policy is a name or a path, got {spec!r}")
     if spec in _REGISTRY:
         return _REGISTRY[spec](spec)
+    if spec.endswith("+shield") and len(spec) > len("+shield"):
+        from .shield import ShieldedPolicy
+
+        inner = load_policy(spec[: -len("+shield")])
+        if isinstance(inner, ExpertPolicy):
+            raise ValueError(f"{spec!r}: the shield is for learned policies, not the planner")
+        return ShieldedPolicy(name=spec, inner=inner)
     path = Path(spec)
     if not path.exists() and path.suffix != ".zip" and Path(spec + ".zip").exists():
         path = Path(spec + ".zip")
