@@ -32,7 +32,9 @@ keeps the same pieces, in tensors:
   all episodes at once in one batched env
   (:func:`~tunnelpark_gym.learning.evaluation.evaluate_batched`).
 
-:func:`train_lean_ppo` runs it and writes ``model.zip`` (last), ``best.zip`` (best validation
+The cars, the shaped reward, the curricula and the rollout buffers are
+:class:`~tunnelpark_gym.learning.ppo_rollout.Rollouts`; this module is the settings, the update
+and the driver. :func:`train_lean_ppo` runs it and writes ``model.zip`` (last), ``best.zip`` (best validation
 success at the target difficulty), ``eval.csv``, ``success_vs_steps.png``, TensorBoard logs
 (``tb/``, when tensorboard is installed) and ``run.json``. Ctrl-C stops at the next update and
 keeps everything written so far plus the current model.
@@ -54,10 +56,10 @@ import numpy as np
 from planners.validation import check_int, check_number
 from tunnelpark_gym import MAX_EPISODE_STEPS
 
-from .curricula import Curriculum, Shaping, StartCurriculum, _NearStarts
-from .data import train_env_seed
+from .curricula import Curriculum, Shaping, StartCurriculum, _NearStarts  # noqa: F401
 from .evaluation import evaluate_batched
-from .replay import SceneReplay, _SceneReplay, with_replays
+from .ppo_rollout import Rollouts, final_rows
+from .replay import SceneReplay
 
 __all__ = [
     "LeanPPOConfig",
@@ -132,40 +134,7 @@ class LeanPPOConfig:
 
 
 # ============================================================================ helpers
-class _RunningStd:
-    """Running variance of the discounted return per car (SB3 ``VecNormalize``'s reward
-    scaling): rewards are divided by its standard deviation."""
-
-    def __init__(self, n: int, gamma: float):
-        self.ret = np.zeros(n)
-        self.gamma = gamma
-        self.count = 1e-4
-        self.mean = 0.0
-        self.var = 1.0
-
-    def update(self, reward: np.ndarray, done: np.ndarray) -> None:
-        self.ret = self.ret * self.gamma + reward
-        b_mean, b_var, b_n = float(self.ret.mean()), float(self.ret.var()), self.ret.size
-        delta = b_mean - self.mean
-        tot = self.count + b_n
-        self.mean += delta * b_n / tot
-        m2 = self.var * self.count + b_var * b_n + delta**2 * self.count * b_n / tot
-        self.var = m2 / tot
-        self.count = tot
-        self.ret[done] = 0.0
-
-    @property
-    def std(self) -> float:
-        return math.sqrt(self.var + 1e-8)
-
-
-def _final_rows(info: dict, key: str, done: np.ndarray, current: np.ndarray) -> np.ndarray:
-    """``current`` with the finished sub-envs' entries (rows, for 2-D keys such as ``state``)
-    taken from ``info["final_info"]``."""
-    out = np.array(current, dtype=np.float64, copy=True)
-    if done.any():
-        out[done] = np.asarray(info["final_info"][key], dtype=np.float64)[done]
-    return out
+_final_rows = final_rows  # the name the tests know
 
 
 def _gaussian_kl(mu_p, logstd_p, mu_q, logstd_q):
@@ -202,8 +171,6 @@ def train_lean_ppo(
     term's states and expert actions, needed when ``cfg.bc_coef > 0``."""
     import torch
 
-    from tunnelpark_gym.vector import TunnelParkVectorEnv
-
     from .tables import plot_success_curve
 
     bc = None  # the BC term's states and labels
@@ -223,91 +190,14 @@ def train_lean_ppo(
         ref.set_training_mode(False)
         for p in ref.parameters():
             p.requires_grad_(False)
-    n, T = cfg.n_envs, cfg.n_steps
-    fams = [families[i % len(families)] for i in range(n)]
-    cur = cfg.curriculum
-    train_d = difficulty if cur.start is None else min(cur.start, difficulty)
     limit = MAX_EPISODE_STEPS if max_episode_steps is None else max_episode_steps
-    env = TunnelParkVectorEnv(n, family=fams, difficulty=train_d, max_episode_steps=limit)
-    seeds0 = [train_env_seed(seed) + i for i in range(n)]  # data seeds, never evaluation seeds
-    obs, info = env.reset(seed=seeds0)
-    shp = cfg.shaping
-
-    wheelbase = env.vehicle.wheelbase
-    ahead = shp.lateral_ahead(env.scenario_names, wheelbase)  # where each car's y is measured
-
-    turning = env.vehicle.min_turn_radius
-
-    axles = None
-    if shp.geodesic:  # obstacle-aware axle distances: fields per scene, rebuilt on resets
-        from .geodesic import AxleDistances
-
-        axles = AxleDistances(n, wheelbase)
-        axles.refresh(env)
-
-    def potential(d, h, v, states, goals, at, idx=None):  # Phi of cars idx (default all)
-        path = shp.path_length(states, goals, turning) if shp.reeds_shepp else 0.0
-        geo = axles.distance(states, idx) if axles is not None else 0.0
-        return shp.potential(d, h, v, shp.lateral_offset(states, goals, at), path, geo)
-
-    phi = potential(info["distance"], info["heading_error"], info["speed"], info["state"],
-                    env.goals_pose, ahead)  # fmt: skip
-    scaler = _RunningStd(n, cfg.gamma) if cfg.normalize_reward else None
-    uniq = list(dict.fromkeys(families))
-    near = _NearStarts(cfg.starts, n, seed, groups=[uniq.index(f) for f in fams], labels=uniq)
-    replay = _SceneReplay(cfg.replay, env, seeds0, seed) if cfg.replay.share > 0 else None
-    anchor_xy = env.state[:, :2].copy()  # stall cut: where each car was last seen moving
-    still = np.zeros(n, dtype=np.int64)
-    cuts = 0
-
-    def ended(mask, succ, new_info, obs_now, share):
-        """Cars ``mask`` finished their episodes (``succ``) and began new ones (``new_info``):
-        the episode statistics, the start curriculum, the new episodes' potentials."""
-        nonlocal ahead, phi
-        own = mask & ~near.near  # episodes on the scenes' own starts
-        for i in np.flatnonzero(own & ~replay.replaying if replay else own):
-            ep_success.append(float(succ[i]))
-            ep_returns.append(float(ep_return[i]))
-        ep_return[mask] = 0.0
-        near.finished(mask, succ)
-        if replay is not None:  # failed scenes in, a share of the new episodes on them
-            replay.finished(mask, succ, own)
-            replay.began(env, mask)
-            r_obs, r_info, replayed = replay.restart(env, mask)
-            if r_obs is not None:
-                obs_now, new_info = with_replays(obs_now, new_info, r_obs, r_info, replayed)
-        if shp.lateral_lead:  # the reset cars' new scenes
-            ahead = shp.lateral_ahead(env.scenario_names, wheelbase)
-        m = np.flatnonzero(mask)  # only those cars' potentials: the path term is not cheap
-        if axles is not None:  # their new scenes' fields
-            axles.refresh(env, m)
-        phi = phi.copy()
-        phi[m] = potential(new_info["distance"][m], new_info["heading_error"][m],
-                           new_info["speed"][m], new_info["state"][m], env.goals_pose[m],
-                           ahead[m], m)  # fmt: skip
-        new_obs, moved, d0, h0 = near.restart(env, mask, share)
-        if new_obs is None:
-            return obs_now
-        phi[moved] = potential(d0, h0, np.zeros(moved.size), env.state[moved],
-                               env.goals_pose[moved], ahead[moved], moved)  # fmt: skip
-        return new_obs
-
-    D = obs.shape[1]
-    b_obs = torch.zeros((T, n, D))
-    b_act = torch.zeros((T, n, 2))
-    b_logp = torch.zeros((T, n))
-    b_val = torch.zeros((T, n))
-    b_rew = np.zeros((T, n))
-    b_done = np.zeros((T, n))
+    roll = Rollouts(cfg, families, difficulty, seed, limit)
+    env, near = roll.env, roll.near
     tb = _tensorboard(out / "tb")
     rows: list[dict[str, Any]] = []
     best = -1.0
-    steps = 0
-    ep_success: list[float] = []
-    ep_return = np.zeros(n)
-    ep_returns: list[float] = []
     t0 = time.perf_counter()
-    t_env = t_net = t_upd = 0.0
+    t_upd = 0.0
     bar = _bar(cfg.updates, progress)
     stopped = False
     update = 0
@@ -324,130 +214,43 @@ def train_lean_ppo(
                 g["lr"] = lr_now
             share = cfg.starts.share(update, cfg.updates)
             policy.set_training_mode(False)
-            for t in range(T):
-                ta = time.perf_counter()
-                o = torch.as_tensor(obs)
-                with torch.no_grad():
-                    act, val, logp = policy(o)
-                tb_ = time.perf_counter()
-                a = act.numpy()
-                goals = env.goals_pose.copy()  # the finished episodes' goals, before resets
-                obs, rew, term, trunc, info = env.step(np.clip(a, -1.0, 1.0))
-                tc = time.perf_counter()
-                t_net += tb_ - ta
-                t_env += tc - tb_
-                done = term | trunc
-                d_next = _final_rows(info, "distance", done, info["distance"])
-                h_next = _final_rows(info, "heading_error", done, info["heading_error"])
-                v_next = _final_rows(info, "speed", done, info["speed"])
-                s_next = _final_rows(info, "state", done, info["state"])
-                phi_next = potential(d_next, h_next, v_next, s_next, goals, ahead)
-                r = rew.astype(np.float64) + shp.scale * (phi_next - phi)
-                phi = phi_next
-                ep_return += rew
-                if done.any():
-                    succ = np.asarray(info["final_info"]["is_success"], dtype=bool)
-                    obs = ended(done, succ, info, obs, share)
-                cut = None
-                if cfg.stall_cut:
-                    xy = env.state[:, :2]
-                    moving = done | (np.hypot(*(xy - anchor_xy).T) > cfg.stall_radius)
-                    anchor_xy[moving] = xy[moving]
-                    still = np.where(moving, 0, still + 1)
-                    if (still >= cfg.stall_cut).any():
-                        cut = still >= cfg.stall_cut
-                        cut_idx = np.flatnonzero(cut)
-                        with torch.no_grad():
-                            v_cut = policy.predict_values(torch.as_tensor(obs[cut_idx]))
-                        obs, cut_info = env.reset(options={"reset_mask": cut})
-                        obs = ended(cut, np.zeros(n, dtype=bool), cut_info, obs, share)
-                        anchor_xy[cut] = env.state[cut, :2]
-                        still[cut] = 0
-                        cuts += cut_idx.size
-                        done = done | cut
-                if scaler is not None:
-                    scaler.update(r, done)
-                    r = r / scaler.std
-                if cut is not None:  # a cut episode goes on in its value, as a time limit's
-                    r[cut_idx] += cfg.gamma * v_cut.squeeze(-1).numpy().astype(np.float64)
-                if trunc.any():  # bootstrap the time-limited episodes from their last observation
-                    idx = np.flatnonzero(trunc & ~term)
-                    if idx.size:
-                        fo = np.stack([info["final_obs"][i] for i in idx])
-                        with torch.no_grad():
-                            v_fin = policy.predict_values(torch.as_tensor(fo)).squeeze(-1)
-                        r[idx] += cfg.gamma * v_fin.numpy().astype(np.float64)
-                b_obs[t] = o
-                b_act[t] = act
-                b_logp[t] = logp
-                b_val[t] = val.squeeze(-1)
-                b_rew[t] = r
-                b_done[t] = done
-                steps += n
+            roll.collect(policy, share)
             td = time.perf_counter()
-            with torch.no_grad():
-                last_val = policy.predict_values(torch.as_tensor(obs)).squeeze(-1).numpy()
-            vals = b_val.numpy()
-            adv = np.zeros((T, n))
-            gae = np.zeros(n)
-            for t in reversed(range(T)):
-                nxt = last_val if t == T - 1 else vals[t + 1]
-                nonterm = 1.0 - b_done[t]
-                delta = b_rew[t] + cfg.gamma * nxt * nonterm - vals[t]
-                gae = delta + cfg.gamma * cfg.gae_lambda * nonterm * gae
-                adv[t] = gae
-            ret = adv + vals
-            stats = _update(policy, ref, opt, cfg, b_obs, b_act, b_logp, adv, ret,
-                            value_only=update <= cfg.value_warmup, bc=bc)  # fmt: skip
+            adv, ret = roll.advantages(policy)
+            stats = _update(policy, ref, opt, cfg, roll.obs_buf, roll.act_buf, roll.logp_buf,
+                            adv, ret, value_only=update <= cfg.value_warmup, bc=bc)  # fmt: skip
             t_upd += time.perf_counter() - td
             policy.set_training_mode(False)
-            stats["lr"] = lr_now
-            stats["train_difficulty"] = env.difficulty
-            stats["start_radius"] = near.radius if share > 0 else 0.0
-            stats["near_share"] = share
-            stats["stall_cuts"] = cuts
-            if replay is not None:
-                stats["replay_buffer"] = len(replay.buffer)
-                stats["replay_success"] = replay.success_rate
-            if share > 0:
-                stats["near_success"] = near.last_rate
-            if ep_success:
-                stats["train_success"] = float(np.mean(ep_success[-2000:]))
-                stats["train_return"] = float(np.mean(ep_returns[-2000:]))
             elapsed = time.perf_counter() - t0
-            stats["steps_per_second"] = steps / elapsed
+            stats.update(_train_stats(roll, share, lr_now, elapsed))
             if tb is not None:
                 for k, v in stats.items():
-                    tb.add_scalar(f"train/{k}", v, steps)
+                    tb.add_scalar(f"train/{k}", v, roll.steps)
             if update % cfg.eval_every == 0 or update == cfg.updates:
-                row = _validate(policy, families, difficulty, env.difficulty, val_seeds, steps,
-                                elapsed)  # fmt: skip
+                row = _validate(policy, families, difficulty, env.difficulty, val_seeds,
+                                roll.steps, elapsed)  # fmt: skip
                 if share > 0:  # the reverse curriculum's state, beside the validation
-                    row["start_radius"] = near.radius
-                    row["near_success"] = near.last_rate
-                    for g, label in enumerate(near.labels):  # families, or scene kinds
-                        key = label.replace(":", "_")
-                        row[f"start_radius_{key}"] = float(near.radii[g])
-                        row[f"near_success_{key}"] = float(near.rates[g])
+                    row.update(_start_stats(near))
                 rows.append(row)
                 _write_csv(out / "eval.csv", rows)
-                model.num_timesteps = steps
+                model.num_timesteps = roll.steps
                 if tb is not None:
                     for k, v in row.items():
                         if k not in ("timesteps",):
-                            tb.add_scalar(f"eval/{k}", v, steps)
+                            tb.add_scalar(f"eval/{k}", v, roll.steps)
                     tb.flush()
                 if row["success_rate"] > best:
                     best = row["success_rate"]
                     model.save(out / "best.zip")
                 model.save(out / "model.zip")
+                cur = cfg.curriculum
                 if cur.start is not None and env.difficulty < difficulty - 1e-9:
                     if row["success_train_difficulty"] >= cur.threshold:
                         env.difficulty = min(difficulty, env.difficulty + cur.step)
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix(
-                    steps=steps, sps=f"{steps / elapsed:.0f}", d=f"{env.difficulty:.2f}",
+                    steps=roll.steps, sps=f"{roll.steps / elapsed:.0f}", d=f"{env.difficulty:.2f}",
                     r=f"{near.radius:.0f}" if share > 0 else "-",
                     ok=f"{stats.get('train_success', 0):.2f}",
                     val=f"{rows[-1]['success_rate']:.2f}" if rows else "-",
@@ -458,6 +261,7 @@ def train_lean_ppo(
         if bar is not None:
             bar.close()
     seconds = time.perf_counter() - t0
+    steps = roll.steps
     model.num_timesteps = steps
     model.save(out / "model.zip")
     if rows:
@@ -478,15 +282,15 @@ def train_lean_ppo(
         "interrupted": stopped,
         "train_seconds": seconds,
         "steps_per_second": steps / max(seconds, 1e-9),
-        "seconds_env": t_env,
-        "seconds_inference": t_net,
+        "seconds_env": roll.t_env,
+        "seconds_inference": roll.t_net,
         "seconds_update": t_upd,
         "config": asdict(cfg),
         "validation_seeds": [int(val_seeds[0]), int(val_seeds[-1])] if val_seeds else [],
         "eval": rows,
-        "reward_scale": scaler.std if scaler is not None else 1.0,
-        "stall_cuts": cuts,
-        "replays": replay.replays if replay is not None else 0,
+        "reward_scale": roll.scaler.std if roll.scaler is not None else 1.0,
+        "stall_cuts": roll.cuts,
+        "replays": roll.replay.replays if roll.replay is not None else 0,
         "best_success_rate": best,
         "final_success_rate": rows[-1]["success_rate"] if rows else math.nan,
         **(extra or {}),
@@ -496,6 +300,37 @@ def train_lean_ppo(
     if stopped:
         raise KeyboardInterrupt
     return summary
+
+
+def _train_stats(roll: Rollouts, share: float, lr_now: float, elapsed: float) -> dict[str, Any]:
+    """The per-update training figures beside the update's losses (TensorBoard ``train/``)."""
+    stats: dict[str, Any] = {
+        "lr": lr_now,
+        "train_difficulty": roll.env.difficulty,
+        "start_radius": roll.near.radius if share > 0 else 0.0,
+        "near_share": share,
+        "stall_cuts": roll.cuts,
+    }
+    if roll.replay is not None:
+        stats["replay_buffer"] = len(roll.replay.buffer)
+        stats["replay_success"] = roll.replay.success_rate
+    if share > 0:
+        stats["near_success"] = roll.near.last_rate
+    if roll.ep_success:
+        stats["train_success"] = float(np.mean(roll.ep_success[-2000:]))
+        stats["train_return"] = float(np.mean(roll.ep_returns[-2000:]))
+    stats["steps_per_second"] = roll.steps / elapsed
+    return stats
+
+
+def _start_stats(near) -> dict[str, Any]:
+    """The start curriculum's radius and success, overall and per family or scene kind."""
+    row: dict[str, Any] = {"start_radius": near.radius, "near_success": near.last_rate}
+    for g, label in enumerate(near.labels):
+        key = label.replace(":", "_")
+        row[f"start_radius_{key}"] = float(near.radii[g])
+        row[f"near_success_{key}"] = float(near.rates[g])
+    return row
 
 
 def _values_only(policy, obs):
