@@ -5,7 +5,8 @@ at several difficulties and on out-of-distribution case sets (the generalisation
         [--families perpendicular parallel angled cluttered] [--difficulties 0.5 0.9]
         [--cases-sets tpcap liom DIR ...] [--bc bc] [--dagger dagger] [--rl RUN|MODEL|NAME]
         [--rl-ft RUN|MODEL|NAME] [--generalist RUN|MODEL|NAME] [--ppo RUN] [--ppo-bc RUN]
-        [--sac-her RUN] [--rl-curve RUN_DIR] [--no-random] [--max-episode-steps N]
+        [--sac-her RUN] [--shield ROW ...] [--rl-curve RUN_DIR] [--no-random]
+        [--max-episode-steps N]
         [--workers K] [--overwrite] [--no-progress]
 
 Every policy meets the same scenarios: episode i of every family resets the env with seed
@@ -28,7 +29,8 @@ folder, a model file or a shipped name; a shipped name this installation does no
 the row out, said so (a path that does not exist is an error). ``--ppo``, ``--ppo-bc`` (PPO
 fine-tuned from BC) and ``--sac-her``: a ``train_rl`` output folder (its ``model.zip`` and
 ``run.json``, whose step budget labels the row) or a model file; rows without a model are
-left out and said so. ``--rl-curve RUN_DIR``: the success-vs-steps curve of a ``train_rl``
+left out and said so. ``--shield generalist ...``: those rows again, behind the lidar braking
+shield (``NAME+shield``, :mod:`tunnelpark_gym.learning.shield`). ``--rl-curve RUN_DIR``: the success-vs-steps curve of a ``train_rl``
 run (drawn from ``RUN_DIR/eval.csv``, columns ``timesteps`` and ``success_rate``; else its
 ``success_vs_steps.png``) goes into the report as ``success_vs_steps.png``.
 
@@ -215,18 +217,19 @@ def resolve_rows(args: argparse.Namespace) -> tuple[list[RowSpec], list[str]]:
     """The rows to evaluate (planner first) and notes on the rows left out."""
     rows = [RowSpec("planner", "planner")]
     notes = []
+    made: dict[str, RowSpec] = {}  # the rows of bc, dagger, rl, rl-ft, generalist
     for label in ("bc", "dagger"):
         spec = getattr(args, label)
         if spec:
             try:
-                rows.append(_learned(label, spec))
+                rows.append(made.setdefault(label, _learned(label, spec)))
             except FileNotFoundError as exc:
                 notes.append(f"{label}: left out ({exc})")
     for label, attr in (("rl", "rl"), ("rl-ft", "rl_ft"), ("generalist", "generalist")):
         spec = getattr(args, attr, None)
         if spec:
             try:
-                rows.append(_rl_or_shipped(label, spec))
+                rows.append(made.setdefault(label, _rl_or_shipped(label, spec)))
             except _LeftOut as exc:
                 notes.append(f"{label}: left out ({exc})")
         else:
@@ -237,6 +240,12 @@ def resolve_rows(args: argparse.Namespace) -> tuple[list[RowSpec], list[str]]:
             rows.append(_rl(label, spec))
         else:
             notes.append(f"{label}: no model given (--{label} RUN), row left out")
+    for label in getattr(args, "shield", None) or []:  # the same policy behind the shield
+        if label in made:
+            base = made[label]
+            rows.append(RowSpec(f"{base.label}+shield", f"{base.spec}+shield", base.meta))
+        else:
+            notes.append(f"{label}+shield: left out (no {label} row)")
     if not args.no_random:
         rows.append(RowSpec("random", "random"))
     seen: dict[str, int] = {}
@@ -362,6 +371,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="generalist policy: train_rl folder, model or shipped name",
     )
+    p.add_argument(
+        "--shield", nargs="+", default=[], metavar="ROW",
+        choices=["bc", "dagger", "rl", "rl-ft", "generalist"],
+        help="add these rows again behind the lidar braking shield (NAME+shield, "
+        "tunnelpark_gym.learning.shield)",
+    )  # fmt: skip
     p.add_argument("--ppo", default=None, help="train_rl output folder (or model) of PPO")
     p.add_argument("--ppo-bc", default=None, help="train_rl folder of PPO fine-tuned from BC")
     p.add_argument("--sac-her", default=None, help="train_rl output folder (or model) of SAC+HER")

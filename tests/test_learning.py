@@ -1010,6 +1010,23 @@ def test_report_runs_every_row_on_the_same_seeds(tmp_path):
     assert (out / "success.png").stat().st_size > 1000
 
 
+def test_report_adds_shielded_rows_of_the_policies_asked_for(tmp_path):
+    from experiments import report
+    from tunnelpark_gym.learning.shield import ShieldedPolicy
+
+    dg = _tiny_model(tmp_path, "dg", {})
+    argv = ["--out", str(tmp_path / "r"), "--episodes", "2", "--seed", "0", "--bc", "",
+            "--dagger", str(dg), "--shield", "dagger", "rl"]  # fmt: skip
+    args = report.build_parser().parse_args(argv)
+    rows, notes = report.resolve_rows(args)
+    labels = [r.label for r in rows]
+    assert labels[:3] == ["planner", "dagger", "dagger+shield"]
+    shielded = rows[2]
+    assert shielded.spec == f"{dg}+shield"
+    assert isinstance(L.load_policy(shielded.spec), ShieldedPolicy)
+    assert "rl+shield: left out (no rl row)" in notes
+
+
 def test_report_refuses_seeds_used_for_training(tmp_path):
     from experiments import report
 
