@@ -41,10 +41,8 @@ from planners.vehicle import VehicleParams
 
 from .policy import Policy
 
-__all__ = ["LidarShield", "ShieldMemory", "ShieldedPolicy", "ShieldedModel", "SHIELD_SUFFIX"]
+__all__ = ["LidarShield", "ShieldMemory", "ShieldedPolicy", "ShieldedModel"]
 
-#: the policy-spec suffix that asks for the shield
-SHIELD_SUFFIX = "+shield"
 _N_STATE = 6  # observation entries before the lidar (see TunnelParkEnv)
 
 
