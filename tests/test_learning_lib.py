@@ -22,7 +22,7 @@ from tunnelpark_gym.learning.workers import Interrupted, TaskError, TaskPool, ru
 
 ROOT = Path(__file__).resolve().parents[1]
 PROGRAMS = ("generate_demos", "evaluate", "train_bc", "train_dagger", "train_rl", "report",
-            "demo", "bench_expert")  # fmt: skip
+            "demo", "bench_expert", "bench_shield")  # fmt: skip
 
 
 def _python(code: str) -> subprocess.CompletedProcess:

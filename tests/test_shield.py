@@ -1,6 +1,8 @@
 """The lidar braking shield: it brakes for what the lidar sees, leaves free driving alone, and
 keeps a car that drives at full throttle from ever colliding in the real env."""
 
+import json
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -162,3 +164,16 @@ def test_a_wall_seen_once_still_stops_the_car_when_the_rays_lose_it():
     assert braked.all()
     _, braked = shield.filter(blind, np.array([1.0, 0.0]))
     assert not braked.any()
+
+
+def test_bench_shield_counts_bare_and_shielded_collisions(capsys):
+    from experiments import bench_shield
+
+    bare, shielded, runs = bench_shield.collisions("perpendicular", 2.0, [3], [0.0], 5, 0.05)
+    assert runs == 2 and bare == 2 and shielded < bare  # forward and reverse, both crash bare
+    assert bench_shield.main(["--family", "parallel", "--scenes", "1", "--speed", "1",
+                              "--steering", "0", "--json"]) == 0  # fmt: skip
+    row = json.loads(capsys.readouterr().out.strip())
+    assert row["runs"] == 2 and row["bare"] >= row["shielded"]
+    with pytest.raises(SystemExit):
+        bench_shield.main(["--speed", "5"])
