@@ -177,3 +177,16 @@ def test_bench_shield_counts_bare_and_shielded_collisions(capsys):
     assert row["runs"] == 2 and row["bare"] >= row["shielded"]
     with pytest.raises(SystemExit):
         bench_shield.main(["--speed", "5"])
+
+
+def test_shielded_model_forgets_a_car_s_points_when_its_episode_starts():
+    class Model:
+        def predict(self, obs, state=None, episode_start=None, deterministic=True):
+            return np.tile([1.0, 0.0], (len(obs), 1)).astype(np.float32), state
+
+    wall = np.stack([_obs(v=2.0, lidar=_wall(FRONT, 1.0))] * 2)
+    blind = np.stack([_obs(v=2.0)] * 2)
+    m = ShieldedModel(Model(), LidarShield())
+    m.predict(wall, episode_start=np.array([True, True]))
+    act, _ = m.predict(blind, episode_start=np.array([False, True]))  # car 1 began anew
+    assert act[0, 0] == -1.0 and act[1, 0] == 1.0  # car 0 still knows the wall; car 1 does not
