@@ -24,13 +24,16 @@ __all__ = ["main", "collisions"]
 
 
 def _driver(speed: float, steer: float):
+    from planners.vehicle import VehicleParams
     from tunnelpark_gym.learning.policy import Policy
+
+    v_max = VehicleParams().v_max  # the env's default car: obs[0] = v / v_max
 
     class HeldSpeed(Policy):
         """Hold ``speed`` m/s (negative: reverse) and steer at ``steer`` (normalised rate)."""
 
         def act(self, obs):
-            v = float(obs[0]) * 3.0  # obs[0] = v / v_max for Table I's car
+            v = float(obs[0]) * v_max
             return np.array([np.clip((speed - v) / 0.4, -1.0, 1.0), steer], np.float32)
 
     return HeldSpeed(name=f"held {speed:+g} m/s")

@@ -30,8 +30,8 @@ the row out, said so (a path that does not exist is an error). ``--ppo``, ``--pp
 fine-tuned from BC) and ``--sac-her``: a ``train_rl`` output folder (its ``model.zip`` and
 ``run.json``, whose step budget labels the row) or a model file; rows without a model are
 left out and said so. ``--shield generalist ...``: those rows again, behind the lidar braking
-shield (``NAME+shield``, :mod:`tunnelpark_gym.learning.shield`). ``--rl-curve RUN_DIR``: the success-vs-steps curve of a ``train_rl``
-run (drawn from ``RUN_DIR/eval.csv``, columns ``timesteps`` and ``success_rate``; else its
+shield (``NAME+shield``, :mod:`tunnelpark_gym.learning.shield`). ``--rl-curve RUN_DIR``: the
+success-vs-steps curve of a ``train_rl`` run (drawn from ``RUN_DIR/eval.csv``, columns ``timesteps`` and ``success_rate``; else its
 ``success_vs_steps.png``) goes into the report as ``success_vs_steps.png``.
 
 Writes to DIR: ``report.md`` (the generalisation table: policies x (family, difficulty) and
@@ -240,7 +240,7 @@ def resolve_rows(args: argparse.Namespace) -> tuple[list[RowSpec], list[str]]:
             rows.append(_rl(label, spec))
         else:
             notes.append(f"{label}: no model given (--{label} RUN), row left out")
-    for label in getattr(args, "shield", None) or []:  # the same policy behind the shield
+    for label in args.shield:  # the same policies again, behind the lidar braking shield
         if label in made:
             base = made[label]
             rows.append(RowSpec(f"{base.label}+shield", f"{base.spec}+shield", base.meta))

@@ -11,18 +11,17 @@ import pytest
 import torch
 
 import tunnelpark_gym  # noqa: F401  (registers the envs)
-from tunnelpark_gym.learning.curricula import scene_kind
+from tunnelpark_gym.learning.curricula import _NearStarts, scene_kind
 from tunnelpark_gym.learning.model import PolicySpec, make_ppo
 from tunnelpark_gym.learning.ppo import (
     LeanPPOConfig,
     Shaping,
     StartCurriculum,
-    _final_rows,
     _gaussian_kl,
-    _NearStarts,
     evaluate_batched,
     train_lean_ppo,
 )
+from tunnelpark_gym.learning.ppo_rollout import final_rows as _final_rows
 from tunnelpark_gym.vector import TunnelParkVectorEnv
 
 ENV_ID = "tunnelpark_gym:TunnelPark-v0"

@@ -56,9 +56,9 @@ import numpy as np
 from planners.validation import check_int, check_number
 from tunnelpark_gym import MAX_EPISODE_STEPS
 
-from .curricula import Curriculum, Shaping, StartCurriculum, _NearStarts  # noqa: F401
+from .curricula import Curriculum, Shaping, StartCurriculum
 from .evaluation import evaluate_batched
-from .ppo_rollout import Rollouts, final_rows
+from .ppo_rollout import Rollouts
 from .replay import SceneReplay
 
 __all__ = [
@@ -134,9 +134,6 @@ class LeanPPOConfig:
 
 
 # ============================================================================ helpers
-_final_rows = final_rows  # the name the tests know
-
-
 def _gaussian_kl(mu_p, logstd_p, mu_q, logstd_q):
     """KL(p || q) of diagonal Gaussians, summed over the action dimensions."""
     var_p = (2 * logstd_p).exp()

@@ -129,6 +129,14 @@ class LidarShield:
             th = th + v * np.tan(phi) / veh.wheelbase * h
         return x, y, th, v, phi
 
+    def _start(self, obs: np.ndarray):
+        """Each car's state [x, y, theta, v, phi] in its body-centre frame (P sits
+        ``centre_offset`` behind the centre), v and phi from the observation."""
+        veh, n = self.vehicle, obs.shape[0]
+        return (np.full(n, -veh.centre_offset), np.zeros(n), np.zeros(n),
+                obs[:, 0].astype(np.float64) * veh.v_max,
+                obs[:, 1].astype(np.float64) * veh.phi_max)  # fmt: skip
+
     def _braking(self, v: np.ndarray) -> np.ndarray:
         """u0 that brings speed ``v`` toward 0 as fast as allowed, without overshooting."""
         return np.clip(-v / (self.vehicle.a_max * self.dt), -1.0, 1.0)
@@ -137,12 +145,7 @@ class LidarShield:
         """Per car: would ``actions`` for one period, then braking to a stop, touch a point
         (of ``points``, by default those of ``obs``)?"""
         px, py, ok = self.points(obs) if points is None else points
-        n = obs.shape[0]
-        veh = self.vehicle
-        state = (np.full(n, -veh.centre_offset), np.zeros(n), np.zeros(n),
-                 obs[:, 0].astype(np.float64) * veh.v_max,
-                 obs[:, 1].astype(np.float64) * veh.phi_max)  # fmt: skip
-        state = self._step(state, actions[:, 0], actions[:, 1])
+        state = self._step(self._start(obs), actions[:, 0], actions[:, 1])
         bad = self._touches(px, py, ok, state)
         for _ in range(self.horizon - 1):
             state = self._step(state, self._braking(state[3]), actions[:, 1])
@@ -152,12 +155,8 @@ class LidarShield:
     def motion(self, obs: np.ndarray, actions: np.ndarray):
         """Where the body's centre frame moves in one period: ``(dx, dy, dtheta)`` per car, in
         the frame it leaves (the env's motion model, from the observed v and phi)."""
-        veh, n = self.vehicle, obs.shape[0]
-        off = veh.centre_offset
-        state = (np.full(n, -off), np.zeros(n), np.zeros(n),
-                 obs[:, 0].astype(np.float64) * veh.v_max,
-                 obs[:, 1].astype(np.float64) * veh.phi_max)  # fmt: skip
-        x, y, th, _, _ = self._step(state, actions[:, 0], actions[:, 1], substeps=16)
+        off = self.vehicle.centre_offset
+        x, y, th, _, _ = self._step(self._start(obs), actions[:, 0], actions[:, 1], substeps=16)
         return x + off * np.cos(th), y + off * np.sin(th), th
 
     # ------------------------------------------------------------------ the filter
