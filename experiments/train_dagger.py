@@ -120,6 +120,11 @@ def build_parser() -> argparse.ArgumentParser:
         "'replan': the same on a plan made afresh from the car's state every few labels, "
         "'restart': the follow law on a plan made afresh where the car leaves the tube or stands",
     )  # fmt: skip
+    p.add_argument(
+        "--shield", action="store_true",
+        help="the rounds' rollouts run behind the lidar braking shield (the learner's "
+        "blocked states get labelled)",
+    )  # fmt: skip
     add_expert_arguments(p, "the labelling expert's", d.plan_margins, d.speed_cap)
     add_fit_arguments(p)
     p.add_argument("--overwrite", action="store_true")
@@ -161,6 +166,7 @@ def main(argv: list[str] | None = None) -> int:
             max_episode_steps=args.max_episode_steps,
             label_budget=args.label_budget,
             labels=args.labels,
+            shield=args.shield,
             plan_margins=tuple(args.plan_margins),
             speed_cap=args.speed_cap,
             coarse_margins=args.coarse_margins,

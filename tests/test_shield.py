@@ -190,3 +190,36 @@ def test_shielded_model_forgets_a_car_s_points_when_its_episode_starts():
     m.predict(wall, episode_start=np.array([True, True]))
     act, _ = m.predict(blind, episode_start=np.array([False, True]))  # car 1 began anew
     assert act[0, 0] == -1.0 and act[1, 0] == 1.0  # car 0 still knows the wall; car 1 does not
+
+
+class _ThrottleModel:
+    """An SB3-style learner that always asks for full throttle."""
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=True):
+        return np.array([1.0, 0.0], np.float32), state
+
+
+class _BrakeLabeller:
+    """A stand-in expert whose every label is a full brake (no planning in a unit test)."""
+
+    info: dict = {}
+
+    def predict(self, obs, deterministic=True):
+        return np.array([-1.0, 0.0], np.float32), None
+
+
+def test_dagger_rollouts_behind_the_shield_stop_where_the_bare_learner_collides():
+    from tunnelpark_gym.learning.rollout import RolloutSettings, labelled_episode
+
+    env = gym.make("TunnelPark-v0", family="perpendicular", max_episode_steps=150)
+    runs = {}
+    for shield in (False, True):
+        st = RolloutSettings("perpendicular", 0.5, beta=0.0, shield=shield)
+        runs[shield] = labelled_episode(env, _BrakeLabeller(), 3, st, _ThrottleModel())
+    assert runs[False].collision and not runs[True].collision
+    assert runs[True].truncated and runs[True].steps == 150
+    executed = runs[True].executed
+    assert (executed[:, 0] == 1.0).any() and (executed[:, 0] < 1.0).any()  # it drove, then braked
+    np.testing.assert_array_equal(runs[True].labels[:, 0], -1.0)  # the labels stay the expert's
+    with pytest.raises(ValueError, match="shield"):
+        RolloutSettings("perpendicular", 0.5, shield=1)

@@ -128,7 +128,9 @@ class DaggerConfig:
     ``"weakest-cell"`` shares it by the failure rate of each (family, rollout difficulty) cell
     (validation then runs at every one of ``difficulties``; needs ``eval_episodes`` > 0), and
     each cell's rollouts are at its difficulty: a family solved at one difficulty and failing
-    at another gets its rollouts where it fails."""
+    at another gets its rollouts where it fails. ``shield``: the rounds' rollouts run behind
+    the lidar braking shield (:attr:`RolloutSettings.shield`), so the states a shielded
+    learner stands in (blocked at a bay's mouth, say) get the expert's labels."""
 
     families: tuple[str, ...] = ("parallel", "perpendicular")
     rounds: int = 6
@@ -154,6 +156,7 @@ class DaggerConfig:
     init_fit: bool = False
     difficulties: tuple[float, ...] = ()
     family_weights: str = "equal"
+    shield: bool = False
 
     def __post_init__(self) -> None:
         from tunnelpark_gym.scenarios import FAMILIES
@@ -194,6 +197,7 @@ class DaggerConfig:
         check_choice(own, "labels", self.labels, LABELLER_NAMES)
         check_type(own, "from_scratch", self.from_scratch, bool)
         check_type(own, "init_fit", self.init_fit, bool)
+        check_type(own, "shield", self.shield, bool)
         check_choice(own, "family_weights", self.family_weights, FAMILY_WEIGHTS)
         diffs = tuple(self.difficulties)
         for d in diffs:
@@ -400,7 +404,9 @@ def _run(config, out, collector, init_data, evaluate_fn, progress, command, init
         for k, fam in enumerate(config.families):
             seeds = config.round_seeds(r, k, len(plan[fam]))
             for seed, d in zip(seeds, plan[fam], strict=True):
-                s = RolloutSettings(fam, d, beta=beta, label_budget=config.label_budget)
+                s = RolloutSettings(
+                    fam, d, beta=beta, label_budget=config.label_budget, shield=config.shield
+                )
                 tasks.append((seed, s))
         try:
             recs = collector.run(

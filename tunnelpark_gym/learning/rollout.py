@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from planners.validation import check_number
+from planners.validation import check_number, check_type
 
 from .data import ENV_ID, Demonstrations, mix_seed
 from .policy import Policy
@@ -261,13 +261,18 @@ class RolloutSettings:
     ``noise`` (normalised action units, then clipped to [-1, 1]) with probability 1 (DART).
     ``family`` and ``difficulty`` of the episode (env reset options). ``label_budget`` (s):
     the episode is cut (its labelled states kept) once the expert has spent that much wall
-    time on it: re-solving from the states of a lost learner can take seconds per step."""
+    time on it: re-solving from the states of a lost learner can take seconds per step.
+    ``shield``: the executed action (whoever chose it) goes through
+    :class:`~tunnelpark_gym.learning.shield.LidarShield` with its memory, so the rollout
+    visits the states a shielded policy does (stopped before an obstacle), and those are
+    labelled."""
 
     family: str = "parallel"
     difficulty: float = 0.5
     beta: float = 1.0
     noise: float = 0.0
     label_budget: float = 60.0
+    shield: bool = False
 
     def __post_init__(self) -> None:
         from tunnelpark_gym.scenarios import FAMILIES
@@ -279,6 +284,7 @@ class RolloutSettings:
         check_number(own, "beta", self.beta, 0.0, 1.0)
         check_number(own, "noise", self.noise, 0.0, 2.0)
         check_number(own, "label_budget", self.label_budget, lo=0, lo_open=True)
+        check_type(own, "shield", self.shield, bool)
 
 
 @dataclass
@@ -325,9 +331,20 @@ class LabelledPolicy(Policy):
         self.settings = settings
         self.learner = learner
         self.rng = np.random.default_rng(0) if rng is None else rng
+        self._shield = self._memory = None
         self.reset()
 
+    def bind(self, env) -> None:
+        if self.settings.shield:
+            from .shield import LidarShield
+
+            self._shield = LidarShield.from_env(env)
+
     def reset(self, seed: int | None = None) -> None:
+        if self._shield is not None:
+            from .shield import ShieldMemory
+
+            self._memory = ShieldMemory()
         self.observations: list[np.ndarray] = []
         self.labels: list[np.ndarray] = []
         self.executed: list[np.ndarray] = []
@@ -356,6 +373,8 @@ class LabelledPolicy(Policy):
         if st.noise > 0:
             act = act + self.rng.normal(0.0, st.noise, size=act.shape).astype(np.float32)
         act = np.clip(act, -1.0, 1.0).astype(np.float32)
+        if self._shield is not None:
+            act, _ = self._shield.filter(obs, act, self._memory)
         self.observations.append(np.asarray(obs, dtype=np.float32))
         self.labels.append(label)
         self.executed.append(act)
