@@ -148,6 +148,11 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     lean.add_argument("--stall-radius", type=float, default=0.3, metavar="M", help="m")
     lean.add_argument(
+        "--shield", action="store_true",
+        help="train (and validate) behind the lidar braking shield: it is part of the env's "
+             "dynamics, PPO scores the policy's own sampled actions",
+    )  # fmt: skip
+    lean.add_argument(
         "--scene-replay", type=float, default=0.0, metavar="P",
         help="chance that a new training episode replays a scene that failed before "
              "(prioritised level replay; 0: never)",

@@ -402,6 +402,52 @@ def test_stall_cut_ends_the_episodes_of_cars_that_stand_and_only_those(tmp_path)
         _cfg(stall_cut=5, stall_radius=0.0)
 
 
+def test_training_behind_the_shield_drives_the_cars_as_the_shielded_policy_does(monkeypatch):
+    """``shield=True``: the shield is part of the training env's dynamics. Full-throttle cars
+    all collide without it; with it each car's first episode ends as the per-episode
+    ``ShieldedPolicy`` ends on the same scene (most stop short; the shield is no guarantee),
+    and the buffers keep the policy's own unshielded actions, which PPO scores."""
+    from tunnelpark_gym.learning.data import train_env_seed
+    from tunnelpark_gym.learning.policy import Policy
+    from tunnelpark_gym.learning.ppo_rollout import Rollouts
+    from tunnelpark_gym.learning.rollout import run_episode
+    from tunnelpark_gym.learning.shield import ShieldedPolicy
+
+    first: dict[int, str] = {}
+    real = TunnelParkVectorEnv.step
+
+    def step(self, actions):
+        out = real(self, actions)
+        fin = out[4].get("final_info", {})
+        for i in np.flatnonzero(out[2] | out[3]):
+            first.setdefault(int(i), "collision" if fin["collision"][i] else "timeout")
+        return out
+
+    monkeypatch.setattr(TunnelParkVectorEnv, "step", step)
+    policy = _constant_policy(_model(seed=3), [1.0, 0.0]).policy
+    ends = {}
+    for shield in (False, True):
+        first.clear()
+        roll = Rollouts(_cfg(n_steps=150, shield=shield), ("perpendicular",), 0.5, seed=0,
+                        limit=150)  # fmt: skip
+        roll.collect(policy, 0.0)
+        ends[shield] = [first[i] for i in range(4)]
+        assert torch.allclose(roll.act_buf, torch.tensor([1.0, 0.0]))
+    assert ends[False] == ["collision"] * 4
+    assert roll.braked > 0
+
+    class Throttle(Policy):
+        def act(self, obs):
+            return np.array([1.0, 0.0], np.float32)
+
+    env = gym.make("TunnelPark-v0", family="perpendicular", difficulty=0.5, max_episode_steps=150)
+    alone = [run_episode(env, ShieldedPolicy(name="s", inner=Throttle(name="t")),
+                         seed=train_env_seed(0) + i).outcome for i in range(4)]  # fmt: skip
+    assert ends[True] == alone and alone.count("timeout") >= 3
+    with pytest.raises(ValueError, match="shield"):
+        _cfg(shield=1)
+
+
 def test_ctrl_c_keeps_the_model_and_the_log(tmp_path, monkeypatch):
     calls = {"n": 0}
     real = TunnelParkVectorEnv.step

@@ -53,7 +53,7 @@ from typing import Any
 
 import numpy as np
 
-from planners.validation import check_int, check_number
+from planners.validation import check_int, check_number, check_type
 from tunnelpark_gym import MAX_EPISODE_STEPS
 
 from .curricula import Curriculum, Shaping, StartCurriculum
@@ -81,7 +81,11 @@ class LeanPPOConfig:
     :mod:`~tunnelpark_gym.learning.replay`) and ``eval_every`` updates between validations of
     ``eval_episodes`` episodes. ``stall_cut`` K > 0: a training episode whose car
     has stayed within ``stall_radius`` m of one point for K steps is cut there like a time
-    limit (bootstrapped from its value) and the car begins its next episode (0: off)."""
+    limit (bootstrapped from its value) and the car begins its next episode (0: off).
+    ``shield``: the cars drive behind the lidar braking shield
+    (:class:`~tunnelpark_gym.learning.shield.LidarShield` with its memory), which is then part
+    of the env's dynamics: the policy's sampled action is what PPO scores, the shielded one is
+    what the car does. The validations run behind it too."""
 
     total_steps: int = 10_000_000
     n_envs: int = 256
@@ -107,6 +111,7 @@ class LeanPPOConfig:
     threads: int = 2
     stall_cut: int = 0
     stall_radius: float = 0.3
+    shield: bool = False
     shaping: Shaping = field(default_factory=Shaping)
     curriculum: Curriculum = field(default_factory=Curriculum)
     starts: StartCurriculum = field(default_factory=StartCurriculum)
@@ -123,6 +128,7 @@ class LeanPPOConfig:
         check_number("LeanPPOConfig", "gae_lambda", self.gae_lambda, 0.0, 1.0)
         check_number("LeanPPOConfig", "clip", self.clip, 0.0, 1.0, lo_open=True)
         check_number("LeanPPOConfig", "stall_radius", self.stall_radius, 0.0, 100.0, lo_open=True)
+        check_type("LeanPPOConfig", "shield", self.shield, bool)
         for name in ("ent_coef", "vf_coef", "max_grad_norm", "anchor_coef", "bc_coef"):
             check_number("LeanPPOConfig", name, getattr(self, name), lo=0.0)
         if self.target_kl is not None:
@@ -199,7 +205,8 @@ def train_lean_ppo(
     stopped = False
     update = 0
     try:
-        rows.append(_validate(policy, families, difficulty, env.difficulty, val_seeds, 0, 0.0))
+        rows.append(_validate(policy, families, difficulty, env.difficulty, val_seeds, 0, 0.0,
+                              cfg.shield))  # fmt: skip
         _write_csv(out / "eval.csv", rows)
         best = rows[0]["success_rate"]
         model.save(out / "best.zip")
@@ -225,7 +232,7 @@ def train_lean_ppo(
                     tb.add_scalar(f"train/{k}", v, roll.steps)
             if update % cfg.eval_every == 0 or update == cfg.updates:
                 row = _validate(policy, families, difficulty, env.difficulty, val_seeds,
-                                roll.steps, elapsed)  # fmt: skip
+                                roll.steps, elapsed, cfg.shield)  # fmt: skip
                 if share > 0:  # the reverse curriculum's state, beside the validation
                     row.update(_start_stats(near))
                 rows.append(row)
@@ -308,6 +315,8 @@ def _train_stats(roll: Rollouts, share: float, lr_now: float, elapsed: float) ->
         "near_share": share,
         "stall_cuts": roll.cuts,
     }
+    if roll.shield is not None:
+        stats["shield_braked"] = roll.braked
     if roll.replay is not None:
         stats["replay_buffer"] = len(roll.replay.buffer)
         stats["replay_success"] = roll.replay.success_rate
@@ -416,8 +425,13 @@ def _update(policy, ref, opt, cfg: LeanPPOConfig, b_obs, b_act, b_logp, adv, ret
     return out
 
 
-def _validate(policy, families, target_d, train_d, seeds, steps, elapsed) -> dict[str, Any]:
+def _validate(policy, families, target_d, train_d, seeds, steps, elapsed,
+              shield: bool = False) -> dict[str, Any]:  # fmt: skip
     families = tuple(dict.fromkeys(families))  # a family listed twice weights training only
+    if shield:  # a fresh memory for every evaluation
+        from .shield import LidarShield, ShieldedModel
+
+        policy = ShieldedModel(policy, LidarShield())
     res = evaluate_batched(policy, families, target_d, seeds)
     row: dict[str, Any] = {
         "timesteps": steps,
@@ -431,6 +445,8 @@ def _validate(policy, families, target_d, train_d, seeds, steps, elapsed) -> dic
     for f in families:
         row[f"success_{f}"] = res[f]["success"]
     if abs(train_d - target_d) > 1e-9:
+        if shield:
+            policy.memory.clear()
         row["success_train_difficulty"] = evaluate_batched(policy, families, train_d, seeds)["all"][
             "success"
         ]

@@ -107,6 +107,12 @@ class Rollouts:
         self.near = _NearStarts(cfg.starts, n, seed, groups=[uniq.index(f) for f in fams],
                                 labels=uniq)  # fmt: skip
         self.replay = _SceneReplay(cfg.replay, env, seeds0, seed) if cfg.replay.share > 0 else None
+        self.shield = self.memory = None
+        if cfg.shield:  # the lidar braking shield as part of the dynamics
+            from .shield import LidarShield, ShieldMemory
+
+            self.shield, self.memory = LidarShield.from_env(env), ShieldMemory()
+            self.braked = 0
         self.anchor_xy = env.state[:, :2].copy()  # stall cut: where each car was last seen moving
         self.still = np.zeros(n, dtype=np.int64)
         self.cuts = 0
@@ -178,7 +184,11 @@ class Rollouts:
             tb_ = time.perf_counter()
             a = act.numpy()
             goals = env.goals_pose.copy()  # the finished episodes' goals, before resets
-            obs, rew, term, trunc, info = env.step(np.clip(a, -1.0, 1.0))
+            a_exec = np.clip(a, -1.0, 1.0)
+            if self.shield is not None:
+                a_exec, braked = self.shield.filter(obs, a_exec, self.memory)
+                self.braked += int(braked.sum())
+            obs, rew, term, trunc, info = env.step(a_exec)
             tc = time.perf_counter()
             self.t_net += tb_ - ta
             self.t_env += tc - tb_
@@ -199,6 +209,8 @@ class Rollouts:
                 obs, cut, v_cut = self._stall_cut(policy, obs, done, share)
                 if cut is not None:
                     done = done | cut
+            if self.memory is not None:  # cars on a new episode forget the old scene's points
+                self.memory.clear(done)
             if self.scaler is not None:
                 self.scaler.update(r, done)
                 r = r / self.scaler.std

@@ -32,7 +32,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from planners.validation import check_choice, check_int, check_number
+from planners.validation import check_choice, check_int, check_number, check_type
 from tunnelpark_gym import MAX_EPISODE_STEPS
 
 from .curricula import START_MODES
@@ -63,7 +63,7 @@ _LEAN_ONLY = (
     "shaping", "shaping_lateral", "shaping_lateral_lead", "shaping_heading", "shaping_position",
     "shaping_reeds_shepp", "shaping_geodesic", "difficulty_start", "start_share",
     "start_shrink_below", "start_per_kind", "anchor", "value_warmup", "stall_cut",
-    "scene_replay", "scene_replay_tries", "bc_data", "bc_coef", "net_arch", "activation",
+    "shield", "scene_replay", "scene_replay_tries", "bc_data", "bc_coef", "net_arch", "activation",
     "log_std_init", "goal_zoom", "lidar_conv", "lidar_kernel",
 )  # fmt: skip
 _NETWORK = ("net_arch", "activation", "log_std_init", "goal_zoom", "lidar_conv", "lidar_kernel")
@@ -129,6 +129,7 @@ class RLConfig:
     lidar_kernel: int = 5
     stall_cut: int = 0
     stall_radius: float = 0.3
+    shield: bool = False
     scene_replay: float = 0.0
     scene_replay_tries: int = 4
     bc_data: tuple[str, ...] = ()
@@ -156,6 +157,7 @@ class RLConfig:
         check_int(own, "value_warmup", self.value_warmup, lo=0)
         check_int(own, "stall_cut", self.stall_cut, lo=0)
         check_number(own, "stall_radius", self.stall_radius, 0.0, 100.0, lo_open=True)
+        check_type(own, "shield", self.shield, bool)
         check_number(own, "scene_replay", self.scene_replay, 0.0, 1.0)
         check_int(own, "scene_replay_tries", self.scene_replay_tries, lo=1)
         object.__setattr__(self, "bc_data", tuple(str(x) for x in self.bc_data or ()))
@@ -515,6 +517,7 @@ def _train_lean(args: RLConfig, command: str, out: Path) -> dict[str, Any]:
         threads=args.threads,
         stall_cut=args.stall_cut,
         stall_radius=args.stall_radius,
+        shield=args.shield,
         shaping=Shaping(
             scale=args.shaping,
             lateral=args.shaping_lateral,
