@@ -223,3 +223,33 @@ def test_dagger_rollouts_behind_the_shield_stop_where_the_bare_learner_collides(
     np.testing.assert_array_equal(runs[True].labels[:, 0], -1.0)  # the labels stay the expert's
     with pytest.raises(ValueError, match="shield"):
         RolloutSettings("perpendicular", 0.5, shield=1)
+
+
+def test_the_compiled_test_answers_as_the_numpy_code_on_real_scenes():
+    """``LidarShield.unsafe``'s numba loop (where numba is installed) and its numpy code agree
+    car for car, on the observations of real scenes with remembered points and random actions."""
+    from tunnelpark_gym.learning.shield import _unsafe_jit
+    from tunnelpark_gym.vector import TunnelParkVectorEnv
+
+    if _unsafe_jit is None:
+        pytest.skip("numba is not installed: only the numpy code runs")
+    fams = ["perpendicular", "parallel", "cluttered", "lot"] * 8
+    env = TunnelParkVectorEnv(len(fams), family=fams, difficulty=0.5)
+    obs, _ = env.reset(seed=list(range(len(fams))))
+    fast, slow = LidarShield.from_env(env), LidarShield.from_env(env)
+    slow.compiled = False
+    memory = ShieldMemory()
+    rng = np.random.default_rng(0)
+    braked = 0
+    for _ in range(40):
+        act = rng.uniform(-1, 1, (len(fams), 2))
+        pts = memory.recall(fast.points(obs.astype(np.float64)))
+        a = fast.unsafe(obs.astype(np.float64), act, pts)
+        b = slow.unsafe(obs.astype(np.float64), act, pts)
+        np.testing.assert_array_equal(a, b)
+        braked += int(a.sum())
+        act[a, 0] = fast._braking(obs[a, 0] * fast.vehicle.v_max)
+        memory.moved(fast.motion(obs.astype(np.float64), act))
+        obs, _, term, trunc, _ = env.step(act.astype(np.float32))
+        memory.clear(term | trunc)
+    assert 0 < braked < 40 * len(fams)  # both answers occur

@@ -25,7 +25,9 @@ neighbouring hits less than ``join`` metres apart in range, ``fill`` more points
 the segment joining them, so that a flat side between two rays is not a gap. The motion
 model is the env's (eq. 1: a = a_max u0, omega = Omega_max u1, v and phi saturating), Euler
 integrated in ``substeps`` steps per period (16 for carrying remembered points: 1 mm from
-the env's exact step).
+the env's exact step). :meth:`LidarShield.unsafe` runs as one compiled loop over the cars
+where numba is installed (the ``[fast]`` extra; it skips points out of the car's reach), the
+vectorised numpy code otherwise; both give the same answers (tested).
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from planners.validation import check_int, check_number
+from tunnelpark_gym.vector.kernels import HAVE_NUMBA
 from planners.vehicle import VehicleParams
 
 from .policy import Policy
@@ -44,6 +47,57 @@ from .policy import Policy
 __all__ = ["LidarShield", "ShieldMemory", "ShieldedPolicy", "ShieldedModel"]
 
 _N_STATE = 6  # observation entries before the lidar (see TunnelParkEnv)
+
+
+def _unsafe_cars(px, py, ok, v0, phi0, u0, u1, prm):
+    """Per car: does its motion under (u0, u1) for one period, then braking, bring the grown
+    rectangle onto one of its points? The loop form of :meth:`LidarShield.unsafe` (the same
+    arithmetic, step for step), compiled with numba where it is installed. ``prm``: centre
+    offset, half length + margin, half width + margin, dt, substeps, horizon, a_max, v_max,
+    omega_max, phi_max, wheelbase."""
+    off, hl, hw, dt = prm[0], prm[1], prm[2], prm[3]
+    k, horizon = int(prm[4]), int(prm[5])
+    a_max, v_max, om, phi_max, wb = prm[6], prm[7], prm[8], prm[9], prm[10]
+    reach2 = hl * hl + hw * hw + 1e-6  # a point farther from the centre cannot be inside
+    n, p = px.shape
+    out = np.zeros(n, dtype=np.bool_)
+    h = dt / k
+    for i in range(n):
+        x, y, th, v, phi = -off, 0.0, 0.0, v0[i], phi0[i]
+        a = u0[i]
+        for step in range(horizon):
+            if step > 0:  # braking toward a stop, as fast as allowed without overshooting
+                a = min(max(-v / (a_max * dt), -1.0), 1.0)
+            for _ in range(k):
+                v = min(max(v + a_max * a * h, -v_max), v_max)
+                phi = min(max(phi + om * u1[i] * h, -phi_max), phi_max)
+                x = x + v * math.cos(th) * h
+                y = y + v * math.sin(th) * h
+                th = th + v * math.tan(phi) / wb * h
+            c, s = math.cos(th), math.sin(th)
+            cx, cy = x + off * c, y + off * s
+            for j in range(p):
+                if not ok[i, j]:
+                    continue
+                dx, dy = px[i, j] - cx, py[i, j] - cy
+                if dx * dx + dy * dy > reach2:
+                    continue
+                if abs(c * dx + s * dy) < hl and abs(-s * dx + c * dy) < hw:
+                    out[i] = True
+                    break
+            if out[i]:
+                break
+    return out
+
+
+_unsafe_jit = None
+if HAVE_NUMBA:
+    try:
+        from tunnelpark_gym.vector.kernels import _numba
+
+        _unsafe_jit = _numba.njit(cache=True)(_unsafe_cars)
+    except Exception:  # noqa: BLE001  (compiled lazily; a failure keeps the numpy path)
+        _unsafe_jit = None
 
 
 class LidarShield:
@@ -66,6 +120,7 @@ class LidarShield:
         self.join = check_number("LidarShield", "join", join, lo=0.0)
         self.fill = check_int("LidarShield", "fill", fill, lo=0)
         self.substeps = check_int("LidarShield", "substeps", substeps, lo=1)
+        self.compiled = True  # the numba loop where it is installed (False: the numpy code)
         veh = self.vehicle
         self._hl, self._hw = veh.length / 2.0, veh.width / 2.0
         self._angles = self.lidar.angles
@@ -145,6 +200,17 @@ class LidarShield:
         """Per car: would ``actions`` for one period, then braking to a stop, touch a point
         (of ``points``, by default those of ``obs``)?"""
         px, py, ok = self.points(obs) if points is None else points
+        if self.compiled and _unsafe_jit is not None:
+            veh = self.vehicle
+            prm = np.array([veh.centre_offset, self._hl + self.margin, self._hw + self.margin,
+                            self.dt, self.substeps, self.horizon, veh.a_max, veh.v_max,
+                            veh.omega_max, veh.phi_max, veh.wheelbase])  # fmt: skip
+            _, _, _, v0, phi0 = self._start(obs)
+            a = np.asarray(actions, dtype=np.float64)
+            return _unsafe_jit(np.ascontiguousarray(px), np.ascontiguousarray(py),
+                               np.ascontiguousarray(ok), v0, phi0,
+                               np.ascontiguousarray(a[:, 0]), np.ascontiguousarray(a[:, 1]),
+                               prm)  # fmt: skip
         state = self._step(self._start(obs), actions[:, 0], actions[:, 1])
         bad = self._touches(px, py, ok, state)
         for _ in range(self.horizon - 1):
