@@ -39,8 +39,8 @@ from typing import Any
 import numpy as np
 
 from planners.validation import check_int, check_number
-from tunnelpark_gym.vector.kernels import HAVE_NUMBA
 from planners.vehicle import VehicleParams
+from tunnelpark_gym.vector.kernels import HAVE_NUMBA
 
 from .policy import Policy
 
