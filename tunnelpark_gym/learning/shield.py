@@ -96,7 +96,9 @@ if HAVE_NUMBA:
         from tunnelpark_gym.vector.kernels import _numba
 
         _unsafe_jit = _numba.njit(cache=True)(_unsafe_cars)
-    except Exception:  # noqa: BLE001  (compiled lazily; a failure keeps the numpy path)
+        _z, _p = np.zeros(1), np.zeros((1, 1))  # compile now: a failure keeps the numpy code
+        _unsafe_jit(_p, _p, _p > 0, _z, _z, _z, _z, np.ones(11))
+    except Exception:  # noqa: BLE001  (no C toolchain, an unsupported numpy, ...)
         _unsafe_jit = None
 
 
