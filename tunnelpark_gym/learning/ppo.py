@@ -428,7 +428,7 @@ def _update(policy, ref, opt, cfg: LeanPPOConfig, b_obs, b_act, b_logp, adv, ret
 def _validate(policy, families, target_d, train_d, seeds, steps, elapsed,
               shield: bool = False) -> dict[str, Any]:  # fmt: skip
     families = tuple(dict.fromkeys(families))  # a family listed twice weights training only
-    if shield:  # a fresh memory for every evaluation
+    if shield:  # evaluate_batched's first step clears the memory of every car
         from .shield import LidarShield, ShieldedModel
 
         policy = ShieldedModel(policy, LidarShield())
@@ -445,8 +445,6 @@ def _validate(policy, families, target_d, train_d, seeds, steps, elapsed,
     for f in families:
         row[f"success_{f}"] = res[f]["success"]
     if abs(train_d - target_d) > 1e-9:
-        if shield:
-            policy.memory.clear()
         row["success_train_difficulty"] = evaluate_batched(policy, families, train_d, seeds)["all"][
             "success"
         ]

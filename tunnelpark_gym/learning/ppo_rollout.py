@@ -108,11 +108,11 @@ class Rollouts:
                                 labels=uniq)  # fmt: skip
         self.replay = _SceneReplay(cfg.replay, env, seeds0, seed) if cfg.replay.share > 0 else None
         self.shield = self.memory = None
+        self.braked = 0  # actions the shield replaced
         if cfg.shield:  # the lidar braking shield as part of the dynamics
             from .shield import LidarShield, ShieldMemory
 
             self.shield, self.memory = LidarShield.from_env(env), ShieldMemory()
-            self.braked = 0
         self.anchor_xy = env.state[:, :2].copy()  # stall cut: where each car was last seen moving
         self.still = np.zeros(n, dtype=np.int64)
         self.cuts = 0

@@ -131,6 +131,10 @@ class LidarShield:
             self._edge = np.minimum(self._hl / c, self._hw / s)
         # braking from top speed takes ceil(v_max / (a_max dt)) periods; one more for the action
         self.horizon = 1 + math.ceil(veh.v_max / (veh.a_max * self.dt) - 1e-9)
+        # the compiled loop's constants (see _unsafe_cars)
+        self._prm = np.array([veh.centre_offset, self._hl + self.margin, self._hw + self.margin,
+                              self.dt, self.substeps, self.horizon, veh.a_max, veh.v_max,
+                              veh.omega_max, veh.phi_max, veh.wheelbase])  # fmt: skip
 
     @classmethod
     def from_env(cls, env, **kwargs) -> LidarShield:
@@ -203,16 +207,12 @@ class LidarShield:
         (of ``points``, by default those of ``obs``)?"""
         px, py, ok = self.points(obs) if points is None else points
         if self.compiled and _unsafe_jit is not None:
-            veh = self.vehicle
-            prm = np.array([veh.centre_offset, self._hl + self.margin, self._hw + self.margin,
-                            self.dt, self.substeps, self.horizon, veh.a_max, veh.v_max,
-                            veh.omega_max, veh.phi_max, veh.wheelbase])  # fmt: skip
             _, _, _, v0, phi0 = self._start(obs)
             a = np.asarray(actions, dtype=np.float64)
             return _unsafe_jit(np.ascontiguousarray(px), np.ascontiguousarray(py),
                                np.ascontiguousarray(ok), v0, phi0,
                                np.ascontiguousarray(a[:, 0]), np.ascontiguousarray(a[:, 1]),
-                               prm)  # fmt: skip
+                               self._prm)  # fmt: skip
         state = self._step(self._start(obs), actions[:, 0], actions[:, 1])
         bad = self._touches(px, py, ok, state)
         for _ in range(self.horizon - 1):
