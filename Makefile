@@ -87,7 +87,7 @@ bench-expert: $(STAMP)
 # generalist where shipped, else left out with a note) and random, 200 held-out episodes per family
 # and difficulty, and every TPCAP / LIOM case once from its start
 report: $(STAMP)
-	$(BIN)/python -m experiments.report --out $(OUT)/report --episodes 200 --seed 0 --families perpendicular parallel angled cluttered lot --difficulties 0.5 0.9 --cases-sets tpcap liom --bc bc --dagger dagger --rl rl --rl-ft rl_ft --generalist generalist --rl-curve rl --workers 2 --overwrite
+	$(BIN)/python -m experiments.report --out $(OUT)/report --episodes 200 --seed 0 --families perpendicular parallel angled cluttered lot --difficulties 0.5 0.9 --cases-sets tpcap liom --bc bc --dagger dagger --rl rl --rl-ft rl_ft --generalist generalist --generalist-shield generalist_shield --rl-curve rl --workers 2 --overwrite
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

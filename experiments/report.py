@@ -4,7 +4,8 @@ at several difficulties and on out-of-distribution case sets (the generalisation
     python -m experiments.report --out DIR --episodes N --seed S
         [--families perpendicular parallel angled cluttered] [--difficulties 0.5 0.9]
         [--cases-sets tpcap liom DIR ...] [--bc bc] [--dagger dagger] [--rl RUN|MODEL|NAME]
-        [--rl-ft RUN|MODEL|NAME] [--generalist RUN|MODEL|NAME] [--ppo RUN] [--ppo-bc RUN]
+        [--rl-ft RUN|MODEL|NAME] [--generalist RUN|MODEL|NAME] [--generalist-shield MODEL|NAME]
+        [--ppo RUN] [--ppo-bc RUN]
         [--sac-her RUN] [--shield ROW ...] [--rl-curve RUN_DIR] [--no-random]
         [--max-episode-steps N]
         [--workers K] [--overwrite] [--no-progress]
@@ -24,7 +25,8 @@ drives each case once, from the case's start (not the env families ``tpcap`` / `
 which draw a case per seed), case k with seed S + k.
 
 ``--bc`` / ``--dagger``: a model path or a shipped name (default: the shipped ``bc`` and
-``dagger``). ``--rl``, ``--rl-ft`` (RL fine-tuned) and ``--generalist``: a ``train_rl`` output
+``dagger``). ``--rl``, ``--rl-ft`` (RL fine-tuned), ``--generalist`` and
+``--generalist-shield`` (a checkpoint with the shield inside): a ``train_rl`` output
 folder, a model file or a shipped name; a shipped name this installation does not have leaves
 the row out, said so (a path that does not exist is an error). ``--ppo``, ``--ppo-bc`` (PPO
 fine-tuned from BC) and ``--sac-her``: a ``train_rl`` output folder (its ``model.zip`` and
@@ -177,6 +179,7 @@ _RL_NAMES = {
     "rl": "RL",
     "rl-ft": "RL fine-tuned",
     "generalist": "generalist",
+    "generalist-shield": "generalist_shield",
 }
 
 
@@ -225,7 +228,8 @@ def resolve_rows(args: argparse.Namespace) -> tuple[list[RowSpec], list[str]]:
                 rows.append(made.setdefault(label, _learned(label, spec)))
             except FileNotFoundError as exc:
                 notes.append(f"{label}: left out ({exc})")
-    for label, attr in (("rl", "rl"), ("rl-ft", "rl_ft"), ("generalist", "generalist")):
+    for label, attr in (("rl", "rl"), ("rl-ft", "rl_ft"), ("generalist", "generalist"),
+                        ("generalist-shield", "generalist_shield")):  # fmt: skip
         spec = getattr(args, attr, None)
         if spec:
             try:
@@ -370,6 +374,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--generalist",
         default=None,
         help="generalist policy: train_rl folder, model or shipped name",
+    )
+    p.add_argument(
+        "--generalist-shield",
+        default=None,
+        help="a shielded checkpoint (tunnelpark_gym.learning.shielded_policy): model file or "
+        "shipped name (generalist_shield)",
     )
     p.add_argument(
         "--shield", nargs="+", default=[], metavar="ROW",

@@ -1042,7 +1042,7 @@ def test_report_refuses_seeds_used_for_training(tmp_path):
 def test_shipped_policy_names_are_checked():
     from tunnelpark_gym.policies import SHIPPED, shipped_path
 
-    assert SHIPPED == ("bc", "dagger", "rl", "rl_ft", "generalist")
+    assert SHIPPED == ("bc", "dagger", "rl", "rl_ft", "generalist", "generalist_shield")
     with pytest.raises(ValueError, match="unknown shipped policy"):
         shipped_path("ppo")
 
@@ -1052,7 +1052,7 @@ SHIPPED_CHECK_EPISODES = 60  # per documented family
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["bc", "dagger", "rl", "rl_ft", "generalist"])
+@pytest.mark.parametrize("name", ["bc", "dagger", "rl", "rl_ft", "generalist", "generalist_shield"])
 def test_shipped_checkpoint_reproduces_its_documented_figure(name):
     """The shipped model loads through SB3 and ``experiments.evaluate`` on the first
     ``SHIPPED_CHECK_EPISODES`` of the documented held-out seeds gives the documented success

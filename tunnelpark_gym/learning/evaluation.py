@@ -558,9 +558,10 @@ def evaluate_batched(
     outcome = np.zeros(n, dtype=np.int64)  # 0 running, 1 parked, 2 collision, 3 time-out
     returns = np.zeros(n)
     start = np.ones(n, dtype=bool)  # SB3's episode_start: True on an episode's first step
+    state = None  # SB3's recurrent state, handed back (a shielded checkpoint's memory)
     while (outcome == 0).any():
         with torch.no_grad():
-            act, _ = policy.predict(obs, episode_start=start, deterministic=True)
+            act, state = policy.predict(obs, state=state, episode_start=start, deterministic=True)
         obs, rew, term, trunc, info = env.step(act)
         returns += np.where(outcome == 0, rew, 0.0)
         start = term | trunc

@@ -223,6 +223,7 @@ class SB3Policy(Policy):
         super().__init__(name=name, env_id=env_id, env_kwargs=dict(env_kwargs or {}))
         self.model = model
         self._space = getattr(model, "observation_space", None)
+        self._state, self._start = None, True  # SB3's recurrent state and episode_start
 
     def bind(self, env) -> None:
         want = self._space
@@ -234,8 +235,16 @@ class SB3Policy(Policy):
                     f"gives {have.shape}; give the model's env_kwargs in {self.name}.json"
                 )
 
+    def reset(self, seed: int | None = None) -> None:
+        self._state, self._start = None, True
+
     def act(self, obs) -> np.ndarray:
-        action, _ = self.model.predict(obs, deterministic=True)
+        # state and episode_start as SB3's evaluate_policy passes them: a recurrent or a
+        # shielded policy (tunnelpark_gym.learning.shielded_policy) carries its memory in state
+        action, self._state = self.model.predict(
+            obs, state=self._state, episode_start=np.array([self._start]), deterministic=True
+        )
+        self._start = False
         return np.clip(np.asarray(action, np.float32).reshape(2), -1.0, 1.0)
 
 
@@ -273,6 +282,7 @@ register_policy("dagger", _shipped)
 register_policy("rl", _shipped)
 register_policy("rl_ft", _shipped)
 register_policy("generalist", _shipped)
+register_policy("generalist_shield", _shipped)
 
 
 def load_policy(spec: str) -> Policy:

@@ -16,7 +16,11 @@ keeps the points of the last few frames, which catches most of them). Measured f
   around the policy ``spec`` names;
 * :class:`ShieldedModel` wraps anything with SB3's ``predict(obs, deterministic)`` (a model
   or its policy, batched observations; it clears a car's memory on SB3's ``episode_start``),
-  for :func:`tunnelpark_gym.learning.evaluation.evaluate_batched`.
+  for :func:`tunnelpark_gym.learning.evaluation.evaluate_batched`;
+* :class:`ShieldRun` is one caller's cars behind the shield (their memory and, with a
+  :class:`StallRecovery`, the actions drawn from the policy's own distribution when a car
+  stands still): the step both :class:`ShieldedModel` and the checkpoint form
+  (:mod:`tunnelpark_gym.learning.shielded_policy`, ``generalist_shield.zip``) use.
 
 Geometry: ray ``k`` leaves the body's centre at body-frame angle ``lidar.angles[k]``; its
 reading ``c`` in [0, 1] is the clearance from the body's edge over ``lidar.range``, so the
@@ -44,7 +48,14 @@ from tunnelpark_gym.vector.kernels import HAVE_NUMBA
 
 from .policy import Policy
 
-__all__ = ["LidarShield", "ShieldMemory", "ShieldedPolicy", "ShieldedModel"]
+__all__ = [
+    "LidarShield",
+    "ShieldMemory",
+    "StallRecovery",
+    "ShieldRun",
+    "ShieldedPolicy",
+    "ShieldedModel",
+]
 
 _N_STATE = 6  # observation entries before the lidar (see TunnelParkEnv)
 
@@ -264,6 +275,7 @@ class ShieldMemory:
     def __init__(self, frames: int = 5):
         self.frames = check_int("ShieldMemory", "frames", frames, lo=1)
         self._pts: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self.last_motion = None  # the motion of the last moved()
 
     def clear(self, mask: np.ndarray | None = None) -> None:
         """Forget everything, or the cars of ``mask`` (new episodes)."""
@@ -287,6 +299,7 @@ class ShieldMemory:
 
     def moved(self, motion) -> None:
         """Carry the stored points into the frame the cars move to (``LidarShield.motion``)."""
+        self.last_motion = motion
         dx, dy, dth = (m[:, None] for m in motion)
         px, py, ok = self._pts
         qx, qy = px - dx, py - dy
@@ -294,24 +307,135 @@ class ShieldMemory:
         self._pts = (c * qx + s * qy, -s * qx + c * qy, ok)
 
 
-class ShieldedModel:
-    """``predict(obs, deterministic)`` of ``model`` with :class:`LidarShield` on its actions."""
+@dataclass(frozen=True)
+class StallRecovery:
+    """Sampled actions for a car that stands still: when a car has moved less than ``still``
+    (metres of travel plus half its turning in radians) over its last ``window`` steps, its
+    next ``moves`` actions are drawn from the policy's own Gaussian (mean and std at each
+    observation) instead of taking its mean, and still go through the shield. A deterministic
+    policy the shield holds at a bay's mouth sees the same observation and asks for the same
+    blocked action for ever; a draw from its own distribution is the smallest change that lets
+    it try another. The draws of an episode come from a generator seeded by ``seed`` and the
+    episode's first observation (rounded), so a scene gets the same draws wherever it runs."""
 
-    def __init__(self, model, shield: LidarShield, memory: int = 5):
-        self.model, self.shield = model, shield
+    window: int = 30
+    moves: int = 20
+    still: float = 0.2
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        check_int("StallRecovery", "window", self.window, lo=1)
+        check_int("StallRecovery", "moves", self.moves, lo=1)
+        check_number("StallRecovery", "still", self.still, lo=0.0)
+        check_int("StallRecovery", "seed", self.seed, lo=0)
+
+
+def _scene_key(obs: np.ndarray) -> int:
+    """A number for an episode's first observation that 1e-4 of float noise does not change."""
+    q = np.round(np.asarray(obs, np.float64) * 1e3).astype(np.int64)
+    return int(np.bitwise_xor.reduce(q * (np.arange(q.size, dtype=np.int64) * 2654435761 + 1)))
+
+
+class ShieldRun:
+    """One caller's batch of cars behind a shield: each car's remembered points
+    (:class:`ShieldMemory`, ``memory`` frames; 0 for none) and, with a :class:`StallRecovery`,
+    how far it moved lately and how many sampled actions it has left. It is the SB3 ``state``
+    that :class:`~tunnelpark_gym.learning.shielded_policy.ShieldedActorCriticPolicy` hands back;
+    ``braked``, ``actions`` and ``recoveries`` count what happened so far."""
+
+    def __init__(self, memory: int = 5, recovery: StallRecovery | None = None):
         self.memory = ShieldMemory(memory) if memory else None
+        self.recovery = recovery
+        self.braked = self.actions = self.recoveries = 0
+        self._n: int | None = None
+
+    def _resize(self, n: int) -> None:
+        w = self.recovery.window if self.recovery is not None else 1
+        self._moved = np.full((n, w), np.inf)  # inf until a whole window has been driven
+        self._left = np.zeros(n, dtype=np.int64)
+        self._rngs: list[np.random.Generator | None] = [None] * n
+        self._n = n
+        if self.memory is not None:
+            self.memory.clear()
+
+    def step(self, shield: LidarShield, obs, actions, episode_start=None, moments=None):
+        """``(actions, braked)`` for one step of the batch ``obs`` (N, 6 + n_rays): the cars of
+        ``episode_start`` begin new episodes; with a recovery, ``moments(idx)`` gives the
+        policy's ``(mean, std)``, each (len(idx), 2), for the cars that draw this step."""
+        obs = np.atleast_2d(np.asarray(obs, dtype=np.float64))
+        act = np.array(np.asarray(actions, dtype=np.float64).reshape(-1, 2))
+        n = obs.shape[0]
+        if self._n != n:
+            self._resize(n)
+        if episode_start is not None:
+            new = np.asarray(episode_start, dtype=bool).reshape(-1)
+            if self.memory is not None:
+                self.memory.clear(new)
+            self._moved[new], self._left[new] = np.inf, 0
+            for i in np.flatnonzero(new):
+                self._rngs[i] = None
+        rec = self.recovery
+        drawing = np.zeros(n, dtype=bool)
+        if rec is not None and moments is not None:
+            for i in range(n):
+                if self._rngs[i] is None:
+                    self._rngs[i] = np.random.default_rng(
+                        [rec.seed, _scene_key(obs[i]) & 0xFFFFFFFF]
+                    )
+            stalled = (self._left == 0) & (self._moved.sum(axis=1) < rec.still)
+            self._left[stalled] = rec.moves
+            self.recoveries += int(stalled.sum())
+            drawing = self._left > 0
+            if drawing.any():
+                idx = np.flatnonzero(drawing)
+                mean, std = moments(idx)
+                noise = np.stack([self._rngs[i].standard_normal(2) for i in idx])
+                act[idx] = np.asarray(mean) + np.asarray(std) * noise
+                self._left[idx] -= 1
+        out, bad = shield.filter(obs, act, self.memory)
+        if rec is not None:
+            if self.memory is not None:  # the motion filter() just carried the memory by
+                dx, dy, dth = self.memory.last_motion
+            else:
+                dx, dy, dth = shield.motion(obs, out.astype(np.float64))
+            self._moved = np.roll(self._moved, -1, axis=1)
+            self._moved[:, -1] = np.hypot(dx, dy) + 0.5 * np.abs(dth)
+        self.braked += int(bad.sum())
+        self.actions += int(bad.size)
+        return out, bad
+
+
+class ShieldedModel:
+    """``predict(obs, deterministic)`` of ``model`` (an SB3 model or policy) with
+    :class:`LidarShield` on its actions, for batched evaluation; ``recovery`` (a
+    :class:`StallRecovery`) draws from the model's policy when a car stands still."""
+
+    def __init__(self, model, shield: LidarShield, memory: int = 5,
+                 recovery: StallRecovery | None = None):  # fmt: skip
+        self.model, self.shield = model, shield
+        self.run = ShieldRun(memory, recovery)
         self.observation_space = getattr(model, "observation_space", None)
-        self.braked = 0  # actions replaced so far
-        self.actions = 0
+
+    @property
+    def braked(self) -> int:
+        """Actions replaced so far."""
+        return self.run.braked
+
+    @property
+    def actions(self) -> int:
+        return self.run.actions
 
     def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):
         act, state = self.model.predict(obs, state, episode_start, deterministic)
-        if self.memory is not None and episode_start is not None:
-            self.memory.clear(episode_start)
-        act, bad = self.shield.filter(obs, act, self.memory)
-        self.braked += int(bad.sum())
-        self.actions += int(bad.size)
-        return act, state
+        moments = None
+        if self.run.recovery is not None and deterministic:
+            from .shielded_policy import policy_moments
+
+            policy = getattr(self.model, "policy", self.model)
+            o = np.atleast_2d(np.asarray(obs))
+            moments = lambda idx: policy_moments(policy, o[idx])  # noqa: E731
+        act, _ = self.run.step(self.shield, obs, act, episode_start, moments)
+        return (act[0] if np.asarray(obs).ndim == 1 else act), state
 
 
 @dataclass

@@ -4,6 +4,9 @@
 ``rl_ft.zip`` (PPO fine-tuned from the DAgger policy) and ``generalist.zip`` (DAgger over all
 five generated families) are vanilla stable-baselines3 ``PPO`` models of ``TunnelPark-v0`` (flat observations, normalised actions; the observation
 standardisation is folded into their first layers), so ``PPO.load(path)`` gives them back.
+``generalist_shield.zip`` is ``generalist.zip`` with the lidar shield inside its policy class
+(:mod:`tunnelpark_gym.learning.shielded_policy`): the same weights, and ``PPO.load(path).predict``
+brakes for what the lidar sees when given SB3's ``state`` and ``episode_start``.
 Each has a JSON file beside it with the command and seed that produced it and its measured
 figures; ``README.md`` in this folder sums them up.
 
@@ -24,7 +27,7 @@ from typing import Any
 __all__ = ["SHIPPED", "shipped_path", "shipped_info", "load_shipped"]
 
 #: names of the shipped checkpoints
-SHIPPED = ("bc", "dagger", "rl", "rl_ft", "generalist")
+SHIPPED = ("bc", "dagger", "rl", "rl_ft", "generalist", "generalist_shield")
 
 
 def _check(name: str) -> str:
