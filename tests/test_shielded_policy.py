@@ -174,3 +174,5 @@ def test_bad_settings_name_the_problem(throttle_zip, tmp_path):
         shield_checkpoint(throttle_zip[0], tmp_path / "x.zip", brake=True)
     with pytest.raises(ValueError, match="StallRecovery.window"):
         StallRecovery(window=0)
+    with pytest.raises(ValueError, match="StallRecovery.scale"):
+        StallRecovery(scale=0.0)

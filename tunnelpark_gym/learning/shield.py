@@ -311,22 +311,25 @@ class ShieldMemory:
 class StallRecovery:
     """Sampled actions for a car that stands still: when a car has moved less than ``still``
     (metres of travel plus half its turning in radians) over its last ``window`` steps, its
-    next ``moves`` actions are drawn from the policy's own Gaussian (mean and std at each
-    observation) instead of taking its mean, and still go through the shield. A deterministic
-    policy the shield holds at a bay's mouth sees the same observation and asks for the same
-    blocked action for ever; a draw from its own distribution is the smallest change that lets
+    next ``moves`` actions are drawn from the policy's own Gaussian, its std widened ``scale``
+    times (mean and std at each observation), instead of taking its mean, and still go through
+    the shield. A deterministic policy the shield holds at a bay's mouth sees the same
+    observation and asks for the same blocked action for ever; a draw around its own mean lets
     it try another. The draws of an episode come from a generator seeded by ``seed`` and the
-    episode's first observation (rounded), so a scene gets the same draws wherever it runs."""
+    episode's first observation (rounded), so a scene gets the same draws wherever it runs.
+    The defaults were chosen on validation seeds (``docs/notes/generalist.md``)."""
 
-    window: int = 30
+    window: int = 20
     moves: int = 20
     still: float = 0.2
+    scale: float = 5.0
     seed: int = 0
 
     def __post_init__(self) -> None:
         check_int("StallRecovery", "window", self.window, lo=1)
         check_int("StallRecovery", "moves", self.moves, lo=1)
         check_number("StallRecovery", "still", self.still, lo=0.0)
+        check_number("StallRecovery", "scale", self.scale, lo=0.0, lo_open=True)
         check_int("StallRecovery", "seed", self.seed, lo=0)
 
 
@@ -390,7 +393,7 @@ class ShieldRun:
                 idx = np.flatnonzero(drawing)
                 mean, std = moments(idx)
                 noise = np.stack([self._rngs[i].standard_normal(2) for i in idx])
-                act[idx] = np.asarray(mean) + np.asarray(std) * noise
+                act[idx] = np.asarray(mean) + rec.scale * np.asarray(std) * noise
                 self._left[idx] -= 1
         out, bad = shield.filter(obs, act, self.memory)
         if rec is not None:
