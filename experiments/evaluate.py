@@ -85,7 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--policy",
         nargs="+",
         default=["planner"],
-        help="planner, random, bc, dagger, rl, rl_ft, generalist, or an SB3 model .zip (the "
+        help="planner, random, bc, dagger, rl, rl_ft, generalist, generalist_shield, or an SB3 model .zip (the "
         "planner is always included); NAME+shield puts a learned policy behind the lidar "
         "braking shield (tunnelpark_gym.learning.shield)",
     )
