@@ -333,10 +333,12 @@ class StallRecovery:
         check_int("StallRecovery", "seed", self.seed, lo=0)
 
 
-def _scene_key(obs: np.ndarray) -> int:
-    """A number for an episode's first observation that 1e-4 of float noise does not change."""
+def _scene_keys(obs: np.ndarray) -> np.ndarray:
+    """A 32-bit number per row of ``obs`` (episodes' first observations) that 1e-4 of float
+    noise does not change."""
     q = np.round(np.asarray(obs, np.float64) * 1e3).astype(np.int64)
-    return int(np.bitwise_xor.reduce(q * (np.arange(q.size, dtype=np.int64) * 2654435761 + 1)))
+    w = np.arange(q.shape[1], dtype=np.int64) * 2654435761 + 1
+    return np.bitwise_xor.reduce(q * w, axis=1) & 0xFFFFFFFF
 
 
 class ShieldRun:
@@ -356,7 +358,8 @@ class ShieldRun:
         w = self.recovery.window if self.recovery is not None else 1
         self._moved = np.full((n, w), np.inf)  # inf until a whole window has been driven
         self._left = np.zeros(n, dtype=np.int64)
-        self._rngs: list[np.random.Generator | None] = [None] * n
+        self._key = np.full(n, -1, dtype=np.int64)  # the episode's scene key (-1: not yet)
+        self._rngs: list[np.random.Generator | None] = [None] * n  # made at a car's first draw
         self._n = n
         if self.memory is not None:
             self.memory.clear()
@@ -374,17 +377,15 @@ class ShieldRun:
             new = np.asarray(episode_start, dtype=bool).reshape(-1)
             if self.memory is not None:
                 self.memory.clear(new)
-            self._moved[new], self._left[new] = np.inf, 0
+            self._moved[new], self._left[new], self._key[new] = np.inf, 0, -1
             for i in np.flatnonzero(new):
                 self._rngs[i] = None
         rec = self.recovery
         drawing = np.zeros(n, dtype=bool)
         if rec is not None and moments is not None:
-            for i in range(n):
-                if self._rngs[i] is None:
-                    self._rngs[i] = np.random.default_rng(
-                        [rec.seed, _scene_key(obs[i]) & 0xFFFFFFFF]
-                    )
+            fresh = self._key < 0
+            if fresh.any():  # the episode's first observation names its scene
+                self._key[fresh] = _scene_keys(obs[fresh])
             stalled = (self._left == 0) & (self._moved.sum(axis=1) < rec.still)
             self._left[stalled] = rec.moves
             self.recoveries += int(stalled.sum())
@@ -392,6 +393,9 @@ class ShieldRun:
             if drawing.any():
                 idx = np.flatnonzero(drawing)
                 mean, std = moments(idx)
+                for i in idx:
+                    if self._rngs[i] is None:
+                        self._rngs[i] = np.random.default_rng([rec.seed, int(self._key[i])])
                 noise = np.stack([self._rngs[i].standard_normal(2) for i in idx])
                 act[idx] = np.asarray(mean) + rec.scale * np.asarray(std) * noise
                 self._left[idx] -= 1

@@ -59,7 +59,6 @@ class ShieldedActorCriticPolicy(ActorCriticPolicy):
             raise ValueError(
                 f"ShieldedActorCriticPolicy: unknown shield settings {sorted(unknown)}"
             )
-        self.shield_settings = cfg
         self.shield = LidarShield(cfg.get("vehicle"), cfg.get("lidar"), cfg.get("dt", 0.1),
                                   margin=cfg.get("margin", 0.05))  # fmt: skip
         rec = cfg.get("recovery", {})
