@@ -18,7 +18,7 @@ recovery. Training (``PPO.learn``, the BC fits) goes through ``forward`` and
 ``evaluate_actions``, which this class leaves alone: the shield acts only in ``predict``.
 
 :func:`shield_checkpoint` writes a shielded copy of a PPO checkpoint (``generalist_shield.zip``
-is ``generalist.zip`` through it).
+is ``generalist.zip`` through it, with ``memory=20``).
 """
 
 from __future__ import annotations
