@@ -1,12 +1,13 @@
 """Learned TunnelPark policies shipped with the package (trained from the planner expert).
 
 ``bc.zip`` (behaviour cloning), ``dagger.zip`` (DAgger), ``rl.zip`` (PPO from scratch) and
-``rl_ft.zip`` (PPO fine-tuned from the DAgger policy) and ``generalist.zip`` (DAgger over all
-five generated families) are vanilla stable-baselines3 ``PPO`` models of ``TunnelPark-v0`` (flat observations, normalised actions; the observation
+``generalist.zip`` (DAgger over all five generated families) are vanilla stable-baselines3
+``PPO`` models of ``TunnelPark-v0`` (flat observations, normalised actions; the observation
 standardisation is folded into their first layers), so ``PPO.load(path)`` gives them back.
 ``generalist_shield.zip`` is ``generalist.zip`` with the lidar shield inside its policy class
 (:mod:`tunnelpark_gym.learning.shielded_policy`): the same weights, and ``PPO.load(path).predict``
-brakes for what the lidar sees when given SB3's ``state`` and ``episode_start``.
+brakes for what the lidar sees when given SB3's ``state`` and ``episode_start``. ``rl_ft.zip``
+is the generalist fine-tuned by PPO on parallel and perpendicular, with the same shield inside.
 Each has a JSON file beside it with the command and seed that produced it and its measured
 figures; ``README.md`` in this folder sums them up.
 
